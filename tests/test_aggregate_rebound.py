@@ -123,6 +123,21 @@ def test_interrupt_inside_the_gravity_callback_stays_an_interrupt(tmp_path, monk
             pebbles(30, seed=2), StageContext(workdir=tmp_path, seed=2, progress=False))
 
 
+def test_friction_gives_a_looser_pile(tmp_path):
+    """The same 400 pebbles with Coulomb friction 0.5 (default) and frictionless: friction
+    packs looser (measured 0.644 vs 0.692) with fewer contacts, and most frictional
+    impulses are Coulomb-limited (sliding)."""
+    peb = pebbles(400, seed=1)
+    out = {mu: rubblebridge.backend("aggregator", "rebound", friction=mu, **FAST).aggregate(
+        peb, StageContext(workdir=tmp_path / str(mu), seed=1, progress=False)).summary for mu in (0.0, 0.5)}
+    a, b = out[0.0], out[0.5]
+    assert a["settled"] == b["settled"] == 1
+    assert b["packing_fraction"] < a["packing_fraction"] - 0.02
+    assert b["coordination_number"] < a["coordination_number"]
+    assert a["friction_collisions"] == 0 and b["friction_collisions"] > 10 * peb.n
+    assert 0.2 < b["friction_sliding_fraction"] < 0.95
+
+
 def test_bulk_speed_sets_aside_small_rattlers():
     from rubblebridge_rebound.engine import bulk_speed
 
@@ -213,6 +228,7 @@ def test_unbound_pebbles_escape_and_are_kept(tmp_path):
 @pytest.mark.parametrize("key, value, match", [
     ("filling_factor", 0.5, r"filling_factor = 0.5: must be > 0"),
     ("restitution", 1.5, r"restitution = 1.5: must be >= 0"),
+    ("friction", -0.1, r"friction = -0.1: must be >= 0"),
     ("dt_factor", 0, r"dt_factor = 0"),
     ("settle_window", 50.0, r"settle_window = 50.0: must be < t_max"),
     ("box_factor", 3.0, r"box_factor = 3.0: must exceed"),
@@ -242,17 +258,19 @@ if AggregatorConformance is not None:
 @pytest.mark.slow
 def test_2000_pebbles_alpha_2_5(tmp_path):
     """Issue 3 'Done when': >= 2000 pebbles (alpha 2.5, the Itokawa size range) settle with
-    KE/|PE| < 1e-4 and max overlap < 1 % of R_min after clean-up. The packing fraction inside
-    half the radius is that of a random close packing of these frictionless, polydisperse
-    spheres: within 0.03 of the Desmond & Weeks (2014) estimate 0.691 (measured 0.7006, the
-    issue asks for 0.5-0.7). ~100 s."""
+    KE/|PE| < 1e-4, max overlap < 1 % of R_min after clean-up, and a packing fraction inside
+    half the radius of 0.5-0.7 (measured 0.680 with the default friction 0.5; frictionless
+    piles reach random close packing, 0.70-0.71 here). ~80-100 s."""
     peb = pebbles(2000, alpha=2.5, r_min=6.86, r_max=32.8, seed=11)
     ctx = StageContext(workdir=tmp_path, seed=11, progress=False)
     agg = rubblebridge.backend("aggregator", "rebound").aggregate(peb, ctx)
     s = agg.summary
-    print({k: s[k] for k in SUMMARY_KEYS + ("vmax_over_vesc", "n_steps", "t_settle_t_ff")})
+    print({k: s[k] for k in SUMMARY_KEYS + ("vmax_over_vesc", "n_steps", "t_settle_t_ff", "friction",
+                                            "friction_sliding_fraction")})
+    assert s["friction"] == 0.5
     assert s["settled"] == 1
     assert s["ke_over_pe"] < 1e-4
     assert s["max_overlap_rel"] < 0.01
-    assert abs(s["packing_fraction"] - s["packing_fraction_rcp_estimate"]) < 0.03
-    assert 0.5 <= s["packing_fraction"] <= 0.75
+    assert 0.5 <= s["packing_fraction"] <= 0.7
+    # friction keeps the pile below the frictionless random close packing of these radii
+    assert s["packing_fraction"] < s["packing_fraction_rcp_estimate"]

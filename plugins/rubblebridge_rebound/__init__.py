@@ -3,9 +3,10 @@ hard-sphere collisions in REBOUND (MODEL.md §4).
 
 The pebbles start at random, non-overlapping positions in a sphere whose volume
 is ``sum(V_pebble) / filling_factor``, with their own velocities (PebbleSet).
-REBOUND integrates them (leapfrog, tree collision search, ``hardsphere``
-resolution with a constant coefficient of restitution), with self-gravity from
-the ``kdtree`` gravity backend (or REBOUND's own Barnes-Hut tree).
+REBOUND integrates them (leapfrog, tree collision search, hard-sphere
+collisions with a constant coefficient of restitution and Coulomb friction,
+:mod:`rubblebridge_rebound.collide`), with self-gravity from the ``kdtree``
+gravity backend (or REBOUND's own Barnes-Hut tree).
 SI units throughout (``sim.G`` = G in m^3 kg^-1 s^-2). Time unit of the
 options: the cloud's free-fall time t_ff = sqrt(R_cloud^3 / (G M)).
 
@@ -32,6 +33,11 @@ class ReboundOptions(Options):
     filling_factor: float = opt(0.08, gt=0.0, le=0.35,
                                 doc="pebble volume / initial cloud volume (loose cloud)", unit="1")
     restitution: float = opt(0.4, ge=0.0, le=1.0, doc="normal coefficient of restitution", unit="1")
+    friction: float = opt(0.5, ge=0.0, le=2.0,
+                          doc="Coulomb friction coefficient of pebble contacts: tangential impulse <= "
+                              "friction * normal impulse, pebbles do not roll (angular boulders); "
+                              "0: REBOUND's frictionless hardsphere (piles jam at random close packing)",
+                          unit="1")
     softening: float = opt(0.0, ge=0.0, doc="REBOUND Plummer softening length b: F ~ 1/(r^2+b^2)", unit="m")
     gravity: Literal["kdtree", "rebound"] = opt(
         "kdtree", choices=("kdtree", "rebound"),

@@ -12,9 +12,13 @@ Algorithm
   ``sim.gravity = "none"`` (default ``gravity = "kdtree"``: 3400 Steins
   pebbles, 2.9 ms instead of ~20 ms for REBOUND's monopole tree, and ~10x
   more accurate), or REBOUND's own ``gravity = "tree"`` (``opening_angle``);
-  ``collision = "tree"`` (overlap + approaching test each step),
-  ``collision_resolve = "hardsphere"`` with a constant coefficient of
-  restitution (a numba ``cfunc`` pointer, so no Python call per collision),
+  ``collision = "tree"`` (overlap + approaching test each step); collisions
+  resolved by REBOUND's normal hard-sphere rule with a constant coefficient of
+  restitution plus a Coulomb-limited tangential impulse (``friction``, a
+  compiled resolver, :mod:`rubblebridge_rebound.collide`; the pile's rigid
+  rotation rate, updated every segment, is the reference for sliding), or by
+  REBOUND's frictionless ``hardsphere`` with ``friction = 0`` (restitution a
+  numba ``cfunc`` pointer); no Python call per collision either way,
   ``boundary = "open"`` with a root box of side ``box_factor`` R_cloud centred
   on the centre of mass. REBOUND's tree needs a finite box; nothing reaches its
   edge because outbound pebbles beyond ``escape_radius`` R_cloud that are
@@ -148,10 +152,11 @@ class TreeGravityForce:
         raise SolverError(f"aggregation gravity (kdtree) failed inside REBOUND: {err!r}") from err
 
 
-def _configure(sim, opts, dt: float) -> TreeGravityForce | None:
+def _configure(sim, opts, dt: float, omega) -> TreeGravityForce | None:
     """Modules and function pointers (needed again after loading a binary).
     Returns the kdtree gravity callback (None with REBOUND's own gravity); the
-    caller keeps it alive as long as the simulation."""
+    caller keeps it alive as long as the simulation. With friction, the resolver
+    (:func:`friction_resolver`) starts with the pile rotation rate ``omega`` (rad/s)."""
     import rebound
 
     sim.G = opts.G
@@ -165,26 +170,40 @@ def _configure(sim, opts, dt: float) -> TreeGravityForce | None:
         force = None
         sim.gravity = "tree"
     sim.collision = "tree"
-    sim.collision_resolve = "hardsphere"
     sim.boundary = "open"
     sim.opening_angle2 = opts.opening_angle**2
     sim.softening = opts.softening
     sim.exact_finish_time = 0
     sim.minimum_collision_velocity = opts.separation_rate / dt
-    cf = _restitution_cfunc(opts.restitution)
-    fp = rebound.simulation.CORFF(cf.address)
-    sim._corfp = fp  # keep the ctypes object alive with the simulation
-    sim._coefficient_of_restitution = fp
+    if opts.friction > 0.0:
+        from .collide import FrictionResolver
+
+        FrictionResolver(opts.restitution, sim.minimum_collision_velocity, opts.friction,
+                         omega).install(sim)
+    else:
+        sim.collision_resolve = "hardsphere"
+        cf = _restitution_cfunc(opts.restitution)
+        fp = rebound.simulation.CORFF(cf.address)
+        sim._corfp = fp  # keep the ctypes object alive with the simulation
+        sim._coefficient_of_restitution = fp
     return force
 
 
-def _build(opts, dt, box, x, v, m, r, t, rand_seed):
+def friction_resolver(sim):
+    """The simulation's FrictionResolver, or None (frictionless hardsphere)."""
+    from .collide import FrictionResolver
+
+    fr = getattr(sim, "_colrfp", None)
+    return fr if isinstance(fr, FrictionResolver) else None
+
+
+def _build(opts, dt, box, x, v, m, r, t, rand_seed, omega):
     import rebound
 
     sim = rebound.Simulation()
     sim.root_size = box
     sim.N_root_x = sim.N_root_y = sim.N_root_z = 1
-    force = _configure(sim, opts, dt)
+    force = _configure(sim, opts, dt, omega)
     for i in range(len(m)):
         sim.add(m=float(m[i]), r=float(r[i]), x=float(x[i, 0]), y=float(x[i, 1]), z=float(x[i, 2]),
                 vx=float(v[i, 0]), vy=float(v[i, 1]), vz=float(v[i, 2]))
@@ -193,7 +212,7 @@ def _build(opts, dt, box, x, v, m, r, t, rand_seed):
     return sim, force
 
 
-def _load(path: Path, opts, dt):
+def _load(path: Path, opts, dt, omega):
     import warnings
 
     import rebound
@@ -201,7 +220,7 @@ def _load(path: Path, opts, dt):
     with warnings.catch_warnings():  # "reset function pointers": done right below
         warnings.simplefilter("ignore", RuntimeWarning)
         sim = rebound.Simulation(str(path))
-    return sim, _configure(sim, opts, dt)
+    return sim, _configure(sim, opts, dt, omega)
 
 
 def _read(sim, n):
@@ -314,7 +333,9 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
         frame = {"o": state["frame_o"].copy(), "v": state["frame_v"].copy(), "t": float(state["frame_t"])}
         if state["x_prev"].shape[0]:
             x_prev, com_prev = state["x_prev"].copy(), state["com_prev"].copy()
-        sim, force = _load(arc_path, opts, dt)
+        omega = state["omega"].copy()
+        n_coll, n_slide = int(state["n_coll"]), int(state["n_slide"])
+        sim, force = _load(arc_path, opts, dt, omega)
         if sim.N != ids.size:
             raise SolverError(f"rebound checkpoint {arc_path}: {sim.N} particles, state says {ids.size}")
         log.info("resuming rebound aggregation at t = %.3g t_ff from %s", sim.t / t_ff, arc_path)
@@ -327,7 +348,9 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
         escaped = np.zeros(n, dtype=bool)
         k0, below, ov_run, wall_before = 0, 0, 0.0, 0.0
         hist = {"t": [], "ke": [], "vmax": [], "vbulk": [], "vinst": [], "ov": []}
-        sim, force = _build(opts, dt, box, x0, v0, m_all, r_all, 0.0, rng.integers(1, 2**31 - 1))
+        omega = internal_motion(x0, v0, m_all)[3]
+        n_coll = n_slide = 0
+        sim, force = _build(opts, dt, box, x0, v0, m_all, r_all, 0.0, rng.integers(1, 2**31 - 1), omega)
 
     from tqdm.auto import tqdm
 
@@ -358,6 +381,11 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
                 projected, _, _, _ = push_apart(x, r, m, opts.project_above * r_min, max_iter=500)
                 sim.set_serialized_particle_data(xyz=np.ascontiguousarray(projected))
             com, vcom, vint, omega = internal_motion(x, v, m)
+            friction = friction_resolver(sim)
+            if friction is not None:  # friction acts on sliding relative to the pile's rigid rotation
+                nc, ns = friction.take_counts()
+                n_coll, n_slide = n_coll + nc, n_slide + ns
+                friction.omega = omega
             # "no pebble moving": the largest displacement over the segment (centre-of-mass motion and
             # rigid rotation removed) over the segment time; unlike the instantaneous speed it is blind
             # to the step-to-step rattle of hard spheres in resting contact (~ g dt)
@@ -419,7 +447,8 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
                     ck = (mk[:, None] * xk).sum(0) / mk.sum()
                     vck = (mk[:, None] * vk).sum(0) / mk.sum()
                     frame = {"o": shift + ck, "v": frame["v"] + vck, "t": t_now}
-                    sim, force = _build(opts, dt, box, xk - ck, vk - vck, mk, r_all[ids], t_now, seed_now)
+                    sim, force = _build(opts, dt, box, xk - ck, vk - vck, mk, r_all[ids], t_now, seed_now,
+                                        omega)
                     below = 0
                     bar.update(seg_time / t_ff)
                     continue
@@ -442,9 +471,10 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
                               x_prev=np.zeros((0, 3)) if x_prev is None else x_prev,
                               com_prev=np.zeros(3) if com_prev is None else com_prev,
                               frame_o=frame["o"], frame_v=frame["v"], frame_t=np.array(frame["t"]),
+                              omega=omega, n_coll=np.array(n_coll), n_slide=np.array(n_slide),
                               wall=np.array(wall_before + time.perf_counter() - wall0),
                               **{"hist_" + h: np.array(vals, dtype=np.float64) for h, vals in hist.items()})
-                sim, force = _load(arc_path, opts, dt)
+                sim, force = _load(arc_path, opts, dt, omega)
 
     t_end = float(sim.t)
     n_steps = int(round(t_end / dt))
@@ -524,6 +554,9 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
         "n_steps": n_steps,
         "wall_time_s": wall,
         "restitution": opts.restitution,
+        "friction": opts.friction,
+        "friction_collisions": int(n_coll),
+        "friction_sliding_fraction": n_slide / n_coll if n_coll else float("nan"),
     }
     log.info("aggregate: %s", ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                                         for k, v in summary.items()))
