@@ -6,8 +6,8 @@ packing (~0.69-0.72 pebble volume fraction for Itokawa-like size
 distributions), denser than a pile of rough, angular boulders. This resolver
 adds a tangential impulse bounded by Coulomb's law.
 
-Collision rule (pair 1, 2; n = (x1 - x2)/|x1 - x2|; v21 = v1 - v2; reduced
-mass mu = m1 m2 / (m1 + m2)), applied only to an overlapping, approaching pair:
+Collision rule (pair 1, 2; n = (x1 - x2)/|x1 - x2|; v21 = v1 - v2; friction
+coefficient mu_f), applied only to an overlapping, approaching pair:
 
 * normal: dv_n = -(1 + e) (v21 . n), raised to REBOUND's minimum separation
   push (``minimum_collision_velocity``, with REBOUND's overlap scaling), i.e.
@@ -19,7 +19,8 @@ mass mu = m1 m2 / (m1 + m2)), applied only to an overlapping, approaching pair:
   change of v21 is dv_t = -min(mu_f dv_n, |w|) w / |w|: Coulomb-limited, at
   most stopping the sliding (sticking), never reversing it;
 * the pair's velocities change by +m2/(m1+m2) dv and -m1/(m1+m2) dv,
-  dv = dv_n n + dv_t: momentum is conserved and kinetic energy never grows.
+  dv = dv_n n + dv_t: momentum is conserved, and kinetic energy never grows
+  beyond what REBOUND's minimum separation push adds.
 
 Pebbles carry no spin, so they cannot roll: friction acts on the centre
 velocities only. That is the limit of strong rolling resistance, appropriate
@@ -33,9 +34,13 @@ resolver as ``int f(reb_simulation*, struct reb_collision)`` with the
 collision struct passed *by value*, which numba cannot declare; a four-line
 LLVM trampoline (llvmlite, the JIT numba itself runs on) takes the struct in
 the platform's C convention, reads ``r->particles`` and the pair indices, and
-calls the kernel with a pointer to a parameter block. Every new resolver is
-checked once per process against ctypes (libffi), which passes the struct by
-the C ABI: a two-particle collision must come out as the formula says.
+calls the kernel with a pointer to a parameter block (the kernel ignores
+indices outside 0..N-1). Every new resolver is checked against a call through
+ctypes (libffi passes the struct by the C ABI): one two-particle collision
+must come out as :func:`resolve_reference` says. Measured on 1000 pebbles,
+a step costs 4.1 ms with this resolver (friction 0.5 or 1e-12) against 5.5 ms
+with REBOUND's ``hardsphere`` (trigonometric rotations, a function-pointer call
+for the restitution).
 """
 
 from __future__ import annotations
