@@ -61,6 +61,21 @@ N_PARAMS = 13
 
 
 @functools.lru_cache(maxsize=1)
+def particle_columns() -> dict[str, int]:
+    """REBOUND's particle struct seen as rows of float64: ``stride`` (doubles per
+    particle) and the columns of x (x, y, z follow), vx, ax, m and r, from
+    rebound's ctypes definition; refused if the vectors are not contiguous."""
+    import rebound
+
+    P = rebound.Particle
+    for a, b, c in (("x", "y", "z"), ("vx", "vy", "vz"), ("ax", "ay", "az")):
+        o = getattr(P, a).offset
+        if getattr(P, b).offset != o + 8 or getattr(P, c).offset != o + 16:
+            raise SolverError(f"rebound.Particle layout: {a}, {b}, {c} are not contiguous doubles")
+    return {"stride": ctypes.sizeof(P) // 8, **{k: getattr(P, k).offset // 8 for k in ("x", "vx", "ax", "m", "r")}}
+
+
+@functools.lru_cache(maxsize=1)
 def _kernel():
     import numba
     from numba import types
@@ -177,16 +192,11 @@ class FrictionResolver:
 
     def __init__(self, e: float, min_collision_velocity: float, mu: float, omega=(0.0, 0.0, 0.0)):
         import llvmlite.binding as llvm
-        import rebound
         from rebound.simulation import COLRFF, CollisionS, Simulation
 
-        P = rebound.Particle
-        if not (P.y.offset == P.x.offset + 8 and P.z.offset == P.x.offset + 16
-                and P.vy.offset == P.vx.offset + 8 and P.vz.offset == P.vx.offset + 16):
-            raise SolverError("rebound.Particle layout: x, y, z (vx, vy, vz) are not contiguous doubles")
+        col = particle_columns()
         self.params = np.zeros(N_PARAMS)
-        self.params[[P_STRIDE, P_OX, P_OV, P_OM, P_OR]] = [ctypes.sizeof(P) // 8, P.x.offset // 8,
-                                                          P.vx.offset // 8, P.m.offset // 8, P.r.offset // 8]
+        self.params[[P_STRIDE, P_OX, P_OV, P_OM, P_OR]] = [col[k] for k in ("stride", "x", "vx", "m", "r")]
         self.params[[P_E, P_MCV, P_MU]] = [e, min_collision_velocity, mu]
         self.omega = omega
         kernel = _kernel()

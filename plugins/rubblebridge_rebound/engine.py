@@ -117,26 +117,27 @@ class TreeGravityForce:
     def __init__(self, G: float, softening: float, theta: float):
         import rubblebridge
 
+        from .collide import particle_columns
+
         self.backend = rubblebridge.backend("gravity", "kdtree", G=G, softening=softening**2, theta=theta,
                                             reuse=False)
+        self.columns = particle_columns()
         self.error: BaseException | None = None
 
     def __call__(self, simp) -> None:
         import ctypes
 
-        import rebound
-
         try:
             sim = simp.contents
             n = int(sim.N)
-            stride = ctypes.sizeof(rebound.Particle) // 8
+            c = self.columns
             buf = np.ctypeslib.as_array(ctypes.cast(sim._particles, ctypes.POINTER(ctypes.c_double)),
-                                        shape=(n * stride,)).reshape(n, stride)
+                                        shape=(n * c["stride"],)).reshape(n, c["stride"])
+            acc = buf[:, c["ax"]:c["ax"] + 3]
             if self.error is None:
-                acc, _ = self.backend.compute(buf[:, 0:3], buf[:, 9])
-                buf[:, 6:9] = acc
+                acc[:] = self.backend.compute(buf[:, c["x"]:c["x"] + 3], buf[:, c["m"]])[0]
             else:
-                buf[:, 6:9] = 0.0
+                acc[:] = 0.0
         except BaseException as exc:  # noqa: BLE001 - re-raised by check()
             if self.error is None:
                 self.error = exc
@@ -152,11 +153,12 @@ class TreeGravityForce:
         raise SolverError(f"aggregation gravity (kdtree) failed inside REBOUND: {err!r}") from err
 
 
-def _configure(sim, opts, dt: float, omega) -> TreeGravityForce | None:
+def _configure(sim, opts, dt: float, resolver) -> TreeGravityForce | None:
     """Modules and function pointers (needed again after loading a binary).
     Returns the kdtree gravity callback (None with REBOUND's own gravity); the
-    caller keeps it alive as long as the simulation. With friction, the resolver
-    (:func:`friction_resolver`) starts with the pile rotation rate ``omega`` (rad/s)."""
+    caller keeps it alive as long as the simulation. ``resolver``: the run's
+    FrictionResolver (one per run, installed on every simulation it builds or
+    loads), or None for REBOUND's frictionless hardsphere."""
     import rebound
 
     sim.G = opts.G
@@ -175,11 +177,8 @@ def _configure(sim, opts, dt: float, omega) -> TreeGravityForce | None:
     sim.softening = opts.softening
     sim.exact_finish_time = 0
     sim.minimum_collision_velocity = opts.separation_rate / dt
-    if opts.friction > 0.0:
-        from .collide import FrictionResolver
-
-        FrictionResolver(opts.restitution, sim.minimum_collision_velocity, opts.friction,
-                         omega).install(sim)
+    if resolver is not None:
+        resolver.install(sim)
     else:
         sim.collision_resolve = "hardsphere"
         cf = _restitution_cfunc(opts.restitution)
@@ -189,21 +188,13 @@ def _configure(sim, opts, dt: float, omega) -> TreeGravityForce | None:
     return force
 
 
-def friction_resolver(sim):
-    """The simulation's FrictionResolver, or None (frictionless hardsphere)."""
-    from .collide import FrictionResolver
-
-    fr = getattr(sim, "_colrfp", None)
-    return fr if isinstance(fr, FrictionResolver) else None
-
-
-def _build(opts, dt, box, x, v, m, r, t, rand_seed, omega):
+def _build(opts, dt, box, x, v, m, r, t, rand_seed, resolver):
     import rebound
 
     sim = rebound.Simulation()
     sim.root_size = box
     sim.N_root_x = sim.N_root_y = sim.N_root_z = 1
-    force = _configure(sim, opts, dt, omega)
+    force = _configure(sim, opts, dt, resolver)
     for i in range(len(m)):
         sim.add(m=float(m[i]), r=float(r[i]), x=float(x[i, 0]), y=float(x[i, 1]), z=float(x[i, 2]),
                 vx=float(v[i, 0]), vy=float(v[i, 1]), vz=float(v[i, 2]))
@@ -212,7 +203,7 @@ def _build(opts, dt, box, x, v, m, r, t, rand_seed, omega):
     return sim, force
 
 
-def _load(path: Path, opts, dt, omega):
+def _load(path: Path, opts, dt, resolver):
     import warnings
 
     import rebound
@@ -220,7 +211,7 @@ def _load(path: Path, opts, dt, omega):
     with warnings.catch_warnings():  # "reset function pointers": done right below
         warnings.simplefilter("ignore", RuntimeWarning)
         sim = rebound.Simulation(str(path))
-    return sim, _configure(sim, opts, dt, omega)
+    return sim, _configure(sim, opts, dt, resolver)
 
 
 def _read(sim, n):
@@ -312,6 +303,12 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
     arc_path, state_path = workdir / ARCHIVE, workdir / STATE
     fp = _fingerprint(pebbles, opts, ctx.seed)
 
+    resolver = None
+    if opts.friction > 0.0:
+        from .collide import FrictionResolver
+
+        resolver = FrictionResolver(opts.restitution, opts.separation_rate / dt, opts.friction)
+
     x_prev = com_prev = None  # positions at the start of the segment (after any projection)
     frame = {"o": np.zeros(3), "v": np.zeros(3), "t": 0.0}  # simulation frame in the first frame
     state = None
@@ -335,7 +332,7 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
             x_prev, com_prev = state["x_prev"].copy(), state["com_prev"].copy()
         omega = state["omega"].copy()
         n_coll, n_slide = int(state["n_coll"]), int(state["n_slide"])
-        sim, force = _load(arc_path, opts, dt, omega)
+        sim, force = _load(arc_path, opts, dt, resolver)
         if sim.N != ids.size:
             raise SolverError(f"rebound checkpoint {arc_path}: {sim.N} particles, state says {ids.size}")
         log.info("resuming rebound aggregation at t = %.3g t_ff from %s", sim.t / t_ff, arc_path)
@@ -350,7 +347,10 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
         hist = {"t": [], "ke": [], "vmax": [], "vbulk": [], "vinst": [], "ov": []}
         omega = internal_motion(x0, v0, m_all)[3]
         n_coll = n_slide = 0
-        sim, force = _build(opts, dt, box, x0, v0, m_all, r_all, 0.0, rng.integers(1, 2**31 - 1), omega)
+        sim, force = _build(opts, dt, box, x0, v0, m_all, r_all, 0.0, rng.integers(1, 2**31 - 1), resolver)
+
+    if resolver is not None:
+        resolver.omega = omega  # the pile's rotation rate at the start (or at the checkpoint)
 
     from tqdm.auto import tqdm
 
@@ -381,11 +381,10 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
                 projected, _, _, _ = push_apart(x, r, m, opts.project_above * r_min, max_iter=500)
                 sim.set_serialized_particle_data(xyz=np.ascontiguousarray(projected))
             com, vcom, vint, omega = internal_motion(x, v, m)
-            friction = friction_resolver(sim)
-            if friction is not None:  # friction acts on sliding relative to the pile's rigid rotation
-                nc, ns = friction.take_counts()
+            if resolver is not None:  # friction acts on sliding relative to the pile's rigid rotation
+                nc, ns = resolver.take_counts()
                 n_coll, n_slide = n_coll + nc, n_slide + ns
-                friction.omega = omega
+                resolver.omega = omega
             # "no pebble moving": the largest displacement over the segment (centre-of-mass motion and
             # rigid rotation removed) over the segment time; unlike the instantaneous speed it is blind
             # to the step-to-step rattle of hard spheres in resting contact (~ g dt)
@@ -448,7 +447,7 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
                     vck = (mk[:, None] * vk).sum(0) / mk.sum()
                     frame = {"o": shift + ck, "v": frame["v"] + vck, "t": t_now}
                     sim, force = _build(opts, dt, box, xk - ck, vk - vck, mk, r_all[ids], t_now, seed_now,
-                                        omega)
+                                        resolver)
                     below = 0
                     bar.update(seg_time / t_ff)
                     continue
@@ -474,7 +473,7 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
                               omega=omega, n_coll=np.array(n_coll), n_slide=np.array(n_slide),
                               wall=np.array(wall_before + time.perf_counter() - wall0),
                               **{"hist_" + h: np.array(vals, dtype=np.float64) for h, vals in hist.items()})
-                sim, force = _load(arc_path, opts, dt, omega)
+                sim, force = _load(arc_path, opts, dt, resolver)
 
     t_end = float(sim.t)
     n_steps = int(round(t_end / dt))
