@@ -207,8 +207,9 @@ def rcp_packing_fraction(r: np.ndarray) -> float:
     & Weeks (2014, Phys. Rev. E 90, 022204),
     phi_RCP = 0.634 + 0.0658 delta + 0.0857 S delta^2, with polydispersity
     delta = std(r) / mean(r) and skewness S of the radii. A reference for the
-    packing fraction of a settled frictionless pile (hard spheres in REBOUND
-    have no friction); monodisperse: 0.634."""
+    packing fraction of a settled frictionless pile (REBOUND's hardsphere,
+    ``aggregator.friction = 0``; frictional piles settle below it);
+    monodisperse: 0.634."""
     r = np.asarray(r, dtype=np.float64)
     if r.size < 2:
         return 0.634
