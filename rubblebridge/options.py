@@ -18,14 +18,32 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Mapping
 
-from .errors import InputError
+from .errors import InputError, show
 
 _MISSING = dataclasses.MISSING
+
+#: integers must fit a signed 64-bit integer (numpy, HDF5 and the engines store them so)
+INT_MIN, INT_MAX = -(2**63), 2**63 - 1
+#: speed of light, m/s
+C_LIGHT = 299_792_458.0
+#: physical plausibility by unit: |value| must stay below the limit (checked for every option
+#: with that ``unit``, on top of its own range); a rubble pile is far smaller than 1e8 m
+UNIT_LIMITS: dict[str, tuple[float, str]] = {
+    "m/s": (C_LIGHT, "the speed of light c = 299792458 m/s"),
+    "m": (1e8, "1e8 m (100 000 km, beyond any small body)"),
+    "m^2": (1e16, "1e16 m^2"),
+    "m^3": (1e24, "1e24 m^3"),
+    "kg": (1e25, "1e25 kg (above the Earth's mass)"),
+    "kg/m^3": (1e5, "1e5 kg/m^3 (above any solid)"),
+    "s": (3.2e9, "3.2e9 s (100 years)"),
+    "Pa": (1e15, "1e15 Pa"),
+}
 
 
 def opt(default: Any = _MISSING, *, gt=None, ge=None, lt=None, le=None, choices=None,
@@ -76,64 +94,73 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
                 return _coerce(value, a, key)
             except InputError as e:  # try the next member
                 errors.append(str(e))
+        if len(errors) == 1:  # X | None: X's own message says more
+            raise InputError(errors[0])
         allowed = " or ".join(_type_name(a) for a in args if a is not type(None))
-        raise InputError(f"{key} = {value!r}: must be {allowed}")
+        raise InputError(f"{key} = {show(value)}: must be {allowed}")
     if origin is typing.Literal:
-        if value not in args:
-            raise InputError(f"{key} = {value!r}: must be one of {list(args)}")
+        if not isinstance(value, (str, int, float, bool)) or value not in args:
+            raise InputError(f"{key} = {show(value)}: must be one of {list(args)}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise InputError(f"{key} = {value!r}: must be true or false")
+            raise InputError(f"{key} = {show(value)}: must be true or false")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             if isinstance(value, float) and value.is_integer() and abs(value) < 2**53:
                 return int(value)
-            raise InputError(f"{key} = {value!r}: must be an integer")
+            raise InputError(f"{key} = {show(value)}: must be an integer")
+        if not INT_MIN <= value <= INT_MAX:
+            raise InputError(f"{key} = {show(value)}: must be a 64-bit integer (|n| < 2**63)")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(f"{key} = {value!r}: must be a number")
-        value = float(value)
-        if not math.isfinite(value):
-            raise InputError(f"{key} = {value!r}: must be finite")
-        return value
+            raise InputError(f"{key} = {show(value)}: must be a number")
+        try:
+            number = float(value)
+        except OverflowError:
+            raise InputError(f"{key} = {show(value)}: must be a finite number (|x| < 1.8e308)") from None
+        if not math.isfinite(number):
+            raise InputError(f"{key} = {show(value)}: must be finite")
+        return number
     if tp is str:
         if not isinstance(value, str):
-            raise InputError(f"{key} = {value!r}: must be a string")
+            raise InputError(f"{key} = {show(value)}: must be a string")
         return value
     if origin in (tuple, list) or tp in (tuple, list):
         if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
-            raise InputError(f"{key} = {value!r}: must be a list")
+            raise InputError(f"{key} = {show(value)}: must be a list")
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
-                raise InputError(f"{key} = {value!r}: must have {len(args)} entries")
+                raise InputError(f"{key} = {show(value)}: must have {len(args)} entries")
             return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
         inner = args[0] if args else Any
         out = [_coerce(v, inner, f"{key}[{i}]") for i, v in enumerate(value)]
         return tuple(out) if (origin is tuple or tp is tuple) else out
     if origin is dict or tp is dict:
         if not isinstance(value, Mapping):
-            raise InputError(f"{key} = {value!r}: must be a table")
+            raise InputError(f"{key} = {show(value)}: must be a table")
         return dict(value)
     if isinstance(tp, type) and issubclass(tp, Options):
         if not isinstance(value, Mapping):
-            raise InputError(f"{key} = {value!r}: must be a table")
+            raise InputError(f"{key} = {show(value)}: must be a table")
         return tp.from_mapping(value, where=key)
     if isinstance(tp, type):
         if not isinstance(value, tp):
-            raise InputError(f"{key} = {value!r}: must be {_type_name(tp)}")
+            raise InputError(f"{key} = {show(value)}: must be {_type_name(tp)}")
     return value
 
 
 def _check_bounds(value: Any, meta: Mapping[str, Any], key: str) -> None:
     choices = meta.get("choices")
-    if choices is not None and value not in choices:
-        raise InputError(f"{key} = {value!r}: must be one of {list(choices)}")
+    if choices is not None and (not isinstance(value, (str, int, float, bool, type(None)))
+                                or value not in choices):
+        raise InputError(f"{key} = {show(value)}: must be one of {list(choices)}")
     length = meta.get("length")
     if length is not None and value is not None and len(value) != length:
-        raise InputError(f"{key} = {value!r}: must have {length} entries")
+        raise InputError(f"{key} = {show(value)}: must have {length} entries")
+    limit = UNIT_LIMITS.get(meta.get("unit") or "")
     vals = value if isinstance(value, (tuple, list)) else (value,)
     for v in vals:
         if not isinstance(v, (int, float)) or isinstance(v, bool):
@@ -143,7 +170,11 @@ def _check_bounds(value: Any, meta: Mapping[str, Any], key: str) -> None:
                or (meta.get("lt") is not None and not v < meta["lt"])
                or (meta.get("le") is not None and not v <= meta["le"]))
         if bad:
-            raise InputError(f"{key} = {value!r}: must be {_range_text(meta)}")
+            raise InputError(f"{key} = {show(value)}: must be {_range_text(meta)}")
+        if limit is not None and not abs(v) < limit[0]:
+            text = _range_text(meta)
+            raise InputError(f"{key} = {show(value)}: must be {text + ' and ' if text else ''}"
+                             f"below {limit[1]} in magnitude")
 
 
 @dataclass(frozen=True)
@@ -173,11 +204,12 @@ class Options:
         for r in cls._reserved:
             mapping.pop(r, None)
         names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(mapping) - names)
+        unknown = sorted(set(mapping) - names, key=str)
         prefix = f"{where}." if where else ""
         if unknown:
+            bad = unknown[0] if len(str(unknown[0])) <= 40 else show(unknown[0], 40)
             raise InputError(
-                f"{prefix}{unknown[0]}: unknown key; valid keys are: {', '.join(sorted(names)) or '(none)'}")
+                f"{prefix}{bad}: unknown key; valid keys are: {', '.join(sorted(names)) or '(none)'}")
         required = [f.name for f in dataclasses.fields(cls)
                     if f.default is _MISSING and f.default_factory is _MISSING and f.init]
         missing = [k for k in required if k not in mapping]
@@ -187,11 +219,10 @@ class Options:
         try:
             return cls(**mapping)
         except InputError as e:
-            msg = str(e)
-            raise InputError(prefix + msg if prefix and not msg.startswith(prefix) else msg) from None
+            raise InputError(_prefixed(str(e), where, names)) from None
 
     def to_dict(self) -> dict[str, Any]:
-        out = {}
+        out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             out[f.name] = v.to_dict() if isinstance(v, Options) else (list(v) if isinstance(v, tuple) else v)
@@ -212,3 +243,18 @@ class Options:
                          "unit": f.metadata.get("unit", ""), "range": _range_text(f.metadata),
                          "choices": f.metadata.get("choices"), "doc": f.metadata.get("doc", "")})
         return rows
+
+
+def _prefixed(msg: str, where: str, names: set[str]) -> str:
+    """``msg`` with its leading key made a full run-file key: ``theta = ...`` ->
+    ``gravity.theta = ...``; a message that already starts with ``where`` is kept, and one
+    that names the table by another word (``edit: give both ...``) gets ``where`` instead."""
+    if not where or msg.startswith(where) and msg[len(where):len(where) + 1] in (".", ":", " ", "[", ""):
+        return msg
+    head = re.match(r"[A-Za-z_][\w]*", msg)
+    word = head.group(0) if head else ""
+    if word in names:
+        return f"{where}.{msg}"
+    if word and msg[len(word):len(word) + 1] == ":":  # "impact: ..." / "edit: ..." -> "<where>: ..."
+        return where + msg[len(word):]
+    return f"{where}: {msg}"
