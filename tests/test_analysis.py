@@ -184,13 +184,16 @@ def test_escape_at_the_surface_of_a_uniform_sphere(sphere_body, factor, unbound)
     body = Body.from_arrays(x, m, 1.0, 3000.0, spacing=1.0, velocity=v)
     res = analyse(body, snapshot_of(body), AnalysisOptions(figures=False), gravity=grav)
     assert res.summary["n_fragments"] == 1  # the test particle belongs to the remnant
-    assert res.particles["unbound"][-1] == unbound
-    assert not res.particles["unbound"][:-1].any()
+    # the per-particle diagnostic sees it escape; per fragment it is part of the remnant: bound
+    assert res.particles["unbound_per_particle"][-1] == unbound
+    assert not res.particles["unbound_per_particle"][:-1].any()
+    assert not res.particles["unbound"].any() and res.summary["unbound_mass_fraction"] == 0.0
     # the direct-sum potential of the lattice sphere at its surface is -GM/r to 0.3 %
     assert res.particles["escape_speed_m_s"][-1] == pytest.approx(vesc, rel=0.005)
     frac = 1e-6 / m.sum()
-    assert res.summary["unbound_mass_fraction"] == pytest.approx(frac if unbound else 0.0)
-    assert res.summary["bound_mass_fraction"] == pytest.approx(1 - res.summary["unbound_mass_fraction"])
+    assert res.summary["unbound_mass_fraction_per_particle"] == pytest.approx(frac if unbound else 0.0)
+    assert res.summary["bound_mass_fraction_per_particle"] == pytest.approx(
+        1 - res.summary["unbound_mass_fraction_per_particle"])
 
 
 def test_escape_speed_is_relative_to_the_largest_remnant(sphere_body):

@@ -2,14 +2,22 @@
 
 Engine-agnostic: it needs only the initial :class:`~rubblebridge.model.Body`
 (target + projectile, t = 0) and a final :class:`~rubblebridge.model.Snapshot`
-in the same particle order. Target mass = mass with body_id 0 at t0. Link
-lengths use the initial smoothing lengths ``Body.h`` (snapshots carry none).
-Speed-vs-distance curves bin particles by their *initial* distance from the
-impact point (where the material was launched from, as in ejecta scaling).
-Eroded particles (engine flag or FLAG_ERODED) are left out of fragments and of
-bound/unbound, and reported as ``eroded_mass_fraction``; mass fractions of
-bound/unbound material are of the total (target + projectile) mass. SI units;
-Q also in erg/g (1 J/kg = 1e4 erg/g).
+in the same particle order. Target mass = mass with body_id 0 at t0.
+
+Fragments link particles closer than ``link_length_factor`` x the lattice
+spacing (the median nearest-neighbour distance of the initial body: dx for
+cubic and hcp alike; default factor 1.2, between the first neighbour shell at
+dx and the second at sqrt(2) dx, see :mod:`.fragments`), independent of h.
+Bound/unbound is decided per fragment (:func:`.escape.bind_fragments`):
+fragments and fully damaged free particles (each a one-particle fragment) are
+bound to the largest remnant when slower than the mutual escape speed; the
+per-particle test against the local potential is kept as a diagnostic
+(``*_per_particle`` keys). Speed-vs-distance curves bin by the *initial*
+distance from the impact point (where the material was launched from, as in
+ejecta scaling). Eroded particles (engine flag or FLAG_ERODED) are left out of
+fragments and of bound/unbound, and reported as ``eroded_mass_fraction``; mass
+fractions of bound/unbound material are of the total (target + projectile)
+mass. SI units; Q also in erg/g (1 J/kg = 1e4 erg/g).
 """
 
 from __future__ import annotations
@@ -27,8 +35,9 @@ from ..model import FLAG_CONTACT, FLAG_ERODED, PROJECTILE, TARGET, Body, Snapsho
 from ..options import Options, opt
 from .displacement import Bands, displacement, find_bands
 from .distribution import SlopeFit, cumulative, fit_slope
-from .escape import EscapeResult, classify, gravity_backend, specific_binding_energy_J_per_kg
-from .fragments import DAMAGE_PROXIES, FragmentTable, eligible_mask, find_fragments, fragment_table
+from .escape import bind_fragments, classify, gravity_backend, specific_binding_energy_J_per_kg
+from .fragments import (DAMAGE_PROXIES, DEFAULT_LINK_FACTOR, SECOND_SHELL, FragmentTable, eligible_mask,
+                        find_fragments, fragment_table, lattice_geometry)
 
 log = logging.getLogger("rubblebridge.analysis")
 
@@ -37,18 +46,22 @@ log = logging.getLogger("rubblebridge.analysis")
 class AnalysisOptions(Options):
     """Options of the ``[analysis]`` table."""
 
-    link_length_factor: float = opt(1.0, gt=0.0, unit="h",
-                                    doc="particles closer than this many smoothing lengths are linked")
+    link_length_factor: float = opt(DEFAULT_LINK_FACTOR, gt=0.0, unit="dx",
+                                    doc="particles closer than this many lattice spacings (nearest-neighbour "
+                                        "distance of the initial body, cubic and hcp) are linked; keep it "
+                                        "between the first (1) and second (sqrt 2) neighbour shell")
     damage_threshold: float = opt(1.0, gt=0.0, le=1.0, unit="1",
                                   doc="particles with damage >= this belong to no fragment")
     damage_proxy: str = opt("damage", choices=DAMAGE_PROXIES,
                             doc="'damage': the engine's damage field as given; 'geometry': ignore damage")
-    gravity_backend: str = opt("kdtree", doc="gravity backend for escape speeds ('kdtree' falls back to "
-                                              "'direct' when unavailable; 'none' skips bound/unbound)")
+    gravity_backend: str = opt("kdtree", doc="gravity backend of the per-particle escape diagnostic ('kdtree' "
+                                              "falls back to 'direct'; 'none' skips it; per-fragment binding "
+                                              "needs none)")
     band_displacement: tuple[float, float] = opt((0.1, 1.0), ge=0.0, length=2, unit="h",
                                                  doc="displacement range [lo, hi) of crack-like bands")
     band_min_particles: int = opt(10, ge=2, doc="smallest band reported")
-    fit_min_particles: int = opt(2, ge=1, doc="smallest fragment (particles) in the slope fit")
+    fit_min_particles: int = opt(10, ge=1, doc="smallest fragment (particles) in the slope fit; smaller "
+                                               "ones are counted in n_fragments_below_fit (resolution limit)")
     fit_mass_range_kg: tuple[float, float] | None = opt(None, gt=0.0, unit="kg",
                                                         doc="explicit slope-fit mass range (overrides "
                                                             "fit_min_particles)")
@@ -70,8 +83,10 @@ class AnalysisOptions(Options):
 class AnalysisResult:
     """summary: flat numbers (units in the key names) plus a few notes (strings);
     fragments: the fragment table (row 0 = largest remnant); slope: the N(>=m) fit;
-    curves: named tables {name: {column: 1-D array}}; particles: per-particle arrays
-    (fragment_id, unbound, speed_rel_m_s, escape_speed_m_s, displacement_m, band_id);
+    curves: named tables {name: {column: 1-D array}} (fragment_cdf, fragment_speeds: one row per
+    fragment and free particle, speed_hist, speed_vs_distance); particles: per-particle arrays
+    (fragment_id, unbound (per fragment), unbound_per_particle, speed_rel_m_s, escape_speed_m_s
+    (per-particle diagnostic), displacement_m, band_id);
     bands: crack-like bands; impact_point_m (3,); options: those used."""
 
     summary: dict
@@ -150,12 +165,24 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
         (initial.flags & FLAG_ERODED) != 0)
     alive = ~eroded
 
-    # ---- fragments and largest remnant
+    # ---- lattice, link length, fragments and largest remnant
+    geo = lattice_geometry(initial.position, initial.spacing)
+    dx = geo.spacing_m
+    f_link = float(opts.link_length_factor)
+    if not 1.0 < f_link < SECOND_SHELL:
+        notes.append(f"link length {f_link:g} dx lies outside the gap between the first (1 dx) and the "
+                     f"second (sqrt 2 dx) neighbour shell: fragments depend on noise or merge across edges")
+    if abs(dx - initial.spacing) > 0.02 * initial.spacing:
+        notes.append(f"median nearest-neighbour distance {dx:.4g} m differs from the body's spacing "
+                     f"{initial.spacing:.4g} m; links use the measured one")
     mask = eligible_mask(final.damage, eroded, n, damage_proxy=opts.damage_proxy,
                          damage_threshold=opts.damage_threshold)
-    fid = find_fragments(final.position, h, m, mask, link_length_factor=opts.link_length_factor)
+    fid = find_fragments(final.position, dx, m, mask, link_length_factor=f_link)
     table = fragment_table(fid, final.position, final.velocity, m, initial.pebble_id, initial.body_id,
                            final.damage)
+    # the same definition on the undamaged t = 0 body: fragments that are artefacts of the fill
+    mask0 = eligible_mask(None, (initial.flags & FLAG_ERODED) != 0, n)
+    n_frag0 = int(find_fragments(initial.position, dx, m, mask0, link_length_factor=f_link).max()) + 1
     m_lr = float(table.mass_kg[0]) if table.n else 0.0
     dm = float(np.median(m))
     if opts.fit_mass_range_kg is not None:
@@ -167,20 +194,48 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
     slope = fit_slope(rest, m_lo=lo, m_hi=hi, min_fragments=opts.fit_min_fragments, quantum=quantum)
     if slope.reason:
         notes.append("fragment slope: " + slope.reason)
+    n_below = int((rest < lo * (1 - 1e-9)).sum())
     mc, Nc = cumulative(rest)
 
-    # ---- bound / unbound
+    # ---- bound / unbound per fragment (fully damaged free particles are one-particle fragments)
+    free = alive & (fid < 0)
+    ifree = np.flatnonzero(free)
+    K = table.n
+    u_mass = np.r_[table.mass_kg, m[ifree]]
+    u_com = np.concatenate([table.centre_of_mass_m, final.position[ifree]])
+    u_vel = np.concatenate([table.velocity_m_s, final.velocity[ifree]])
+    u_npart = np.r_[table.n_particles, np.ones(ifree.size, np.int64)]
+    unit = np.full(n, -1, np.int64)
+    unit[fid >= 0] = fid[fid >= 0]
+    unit[ifree] = K + np.arange(ifree.size)
+    in_unit = unit >= 0
+    u_x0 = np.stack([np.bincount(unit[in_unit], weights=m[in_unit] * initial.position[in_unit, d],
+                                 minlength=u_mass.size) for d in range(3)], 1) / np.where(
+        u_mass > 0, u_mass, 1.0)[:, None] if u_mass.size else np.zeros((0, 3))
+    if K:
+        vol = float((m[fid == 0] / final.density[fid == 0]).sum())
+        r_floor = (3.0 * vol / (4.0 * math.pi)) ** (1.0 / 3.0)
+        bind = bind_fragments(u_mass, u_com, u_vel, remnant=0, radius_floor_m=r_floor, G=G)
+        if not bind.converged:
+            notes.append(f"per-fragment binding did not converge in {bind.iterations} iterations (the bound set "
+                         f"cycled); the last set is reported")
+    else:
+        bind = None
+        notes.append("no intact fragment: every particle is fully damaged or eroded; nothing is bound")
+    u_bound = bind.bound if bind is not None else np.zeros(u_mass.size, bool)
+    unbound = np.zeros(n, bool)
+    unbound[in_unit] = ~u_bound[unit[in_unit]]
+
+    # ---- per-particle escape diagnostic (speeds relative to the remnant's velocity)
     if table.n:
         vref = table.velocity_m_s[0]
     elif alive.any():
         vref = (m[alive, None] * final.velocity[alive]).sum(0) / m[alive].sum()
     else:
         vref = np.zeros(3)
-    if not table.n:
-        notes.append("no intact fragment: speeds are relative to the centre-of-mass velocity of all material")
     if opts.gravity_backend == "none" and gravity is None:
         esc = None
-        notes.append("bound/unbound skipped (analysis.gravity_backend = 'none')")
+        notes.append("per-particle escape diagnostic skipped (analysis.gravity_backend = 'none')")
     else:
         grav = gravity if gravity is not None else gravity_backend(opts.gravity_backend, G)
         esc = classify(final.position, final.velocity, m, vref, include=alive, gravity=grav)
@@ -189,8 +244,8 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
     disp = displacement(initial.position, final.position)
     hm = float(np.median(h))
     blo, bhi = (b * hm for b in opts.band_displacement)
-    bands = find_bands(initial.position, h, m, disp, blo, bhi, include=alive,
-                       contact=(initial.flags & FLAG_CONTACT) != 0, link_length_factor=opts.link_length_factor,
+    bands = find_bands(initial.position, dx, m, disp, blo, bhi, include=alive,
+                       contact=(initial.flags & FLAG_CONTACT) != 0, link_length_factor=f_link,
                        min_particles=opts.band_min_particles)
 
     ip = estimate_impact_point(initial) if impact_point is None else np.asarray(impact_point, float).reshape(3)
@@ -202,6 +257,8 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
     rg = math.sqrt(float((m[tgt] * np.sum((xt - ctr) ** 2, axis=1)).sum()) / m_target)
     r_eq = math.sqrt(5.0 / 3.0) * rg
     qb = specific_binding_energy_J_per_kg(m_target, r_eq, G) if r_eq > 0 else float("nan")
+    mu = float(m[unbound].sum())
+    nb = int(u_bound[1:].sum()) if u_bound.size else 0
     s: dict[str, Any] = {
         "m_lr_fraction": m_lr / m_target,
         "m_lr_kg": m_lr,
@@ -210,17 +267,37 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
         "m_lr_target_fraction": float(table.target_fraction[0]) if table.n else float("nan"),
         "second_largest_fraction": float(table.mass_kg[1]) / m_target if table.n > 1 else 0.0,
         "n_fragments": table.n,
-        "n_fragments_resolved": int((table.n_particles >= opts.fit_min_particles).sum()),
+        "n_fragments_initial": n_frag0,
+        "n_fragments_resolved": int((table.n_particles[1:] >= opts.fit_min_particles).sum()) + int(table.n > 0),
+        "n_fragments_below_fit": n_below,
+        "fragment_fit_min_particles": int(opts.fit_min_particles),
         "fragment_slope": slope.slope,
         "fragment_slope_err": slope.slope_err,
+        "fragment_slope_spread": slope.slope_spread,
         "fragment_slope_lsq": slope.slope_lsq,
+        "fragment_slope_lsq_model": slope.slope_lsq_model,
         "fragment_fit_m_lo_kg": slope.m_lo_kg,
         "fragment_fit_m_hi_kg": slope.m_hi_kg,
         "fragment_fit_n": slope.n,
+        "link_length_factor": f_link,
+        "link_length_m": f_link * dx,
+        "lattice_spacing_m": dx,
+        "lattice": geo.lattice,
         "target_mass_kg": m_target,
         "total_mass_kg": m_total,
         "eroded_mass_fraction": float(m[eroded].sum()) / m_total,
         "damaged_target_mass_fraction": float(m[tgt & (final.damage >= opts.damage_threshold)].sum()) / m_target,
+        "free_particle_mass_fraction": float(m[free].sum()) / m_total,
+        "n_free_particles": int(free.sum()),
+        "bound_mass_fraction": float(m[in_unit & ~unbound].sum()) / m_total,
+        "unbound_mass_fraction": mu / m_total,
+        "unbound_mass_kg": mu,
+        "unbound_target_mass_fraction": float(m[unbound & tgt].sum()) / m_target,
+        "bound_aggregate_mass_fraction": (bind.aggregate_mass_kg / m_target) if bind is not None else 0.0,
+        "n_bound_fragments": nb,
+        "n_unbound_fragments": int((~u_bound).sum()),
+        "binding_iterations": bind.iterations if bind is not None else 0,
+        "binding_converged": int(bind.converged) if bind is not None else 1,
         "target_radius_equiv_m": r_eq,
         "target_binding_energy_J_per_kg": qb,
         "displacement_max_m": float(disp[alive].max()) if alive.any() else 0.0,
@@ -229,7 +306,6 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
         "band_longest_m": float(bands.length_m.max()) if bands.n else 0.0,
         "band_particles": int(bands.n_particles.sum()),
         "time_s": float(final.time),
-        "link_length_m": opts.link_length_factor * hm,
     }
     if math.isfinite(q):
         s["q_J_per_kg"] = q
@@ -239,35 +315,46 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
         "fragment_cdf": {"mass_kg": mc, "n_greater_equal": Nc},
     }
     particles: dict[str, np.ndarray] = {"fragment_id": fid.astype(np.int32), "displacement_m": disp,
-                                        "band_id": bands.band_id.astype(np.int32)}
+                                        "band_id": bands.band_id.astype(np.int32), "unbound": unbound}
+    if bind is not None:
+        r0 = np.linalg.norm(u_x0 - ip, axis=1)
+        curves["fragment_speeds"] = {"mass_kg": u_mass, "n_particles": u_npart.astype(float),
+                                     "speed_rel_m_s": bind.speed_rel_m_s, "escape_speed_m_s": bind.escape_speed_m_s,
+                                     "distance_m": bind.distance_m, "initial_distance_from_impact_m": r0,
+                                     "bound": u_bound.astype(float)}
+    speed_p = np.linalg.norm(final.velocity - vref, axis=1)
     if esc is not None:
-        mu = float(m[esc.unbound].sum())
-        s.update(unbound_mass_fraction=mu / m_total, bound_mass_fraction=float(m[alive & ~esc.unbound].sum()) / m_total,
-                 unbound_mass_kg=mu,
-                 unbound_target_mass_fraction=float(m[esc.unbound & tgt].sum()) / m_target,
+        mup = float(m[esc.unbound].sum())
+        s.update(unbound_mass_fraction_per_particle=mup / m_total,
+                 bound_mass_fraction_per_particle=float(m[alive & ~esc.unbound].sum()) / m_total,
                  escape_speed_median_m_s=float(np.median(esc.escape_speed_m_s[alive])) if alive.any() else 0.0)
-        particles.update(unbound=esc.unbound, speed_rel_m_s=esc.speed_rel_m_s,
+        particles.update(unbound_per_particle=esc.unbound, speed_rel_m_s=esc.speed_rel_m_s,
                          escape_speed_m_s=esc.escape_speed_m_s)
-        curves.update(_speed_curves(esc, initial.position, m, ip, alive, opts.speed_bins))
     else:
-        s.update(unbound_mass_fraction=float("nan"), bound_mass_fraction=float("nan"))
+        s.update(unbound_mass_fraction_per_particle=float("nan"), bound_mass_fraction_per_particle=float("nan"))
+        particles.update(speed_rel_m_s=speed_p)
+    curves.update(_speed_curves(speed_p, None if esc is None else esc.escape_speed_m_s, unbound,
+                                initial.position, m, ip, alive, opts.speed_bins))
     if notes:
         s["notes"] = "; ".join(notes)
     for k, v in s.items():
         if isinstance(v, (np.floating, np.integer)):
             s[k] = v.item()
-    log.info("analysis: M_lr/M_target = %.4f, %d fragments, slope %.3g +- %.2g, unbound %.4g",
-             s["m_lr_fraction"], s["n_fragments"], s["fragment_slope"], s["fragment_slope_err"],
-             s["unbound_mass_fraction"])
+    log.info("analysis: M_lr/M_target = %.4f, %d fragments (%d at t = 0), slope %.3g +- %.2g (spread %.2g), "
+             "unbound %.4g (per particle %.4g)", s["m_lr_fraction"], s["n_fragments"], n_frag0,
+             s["fragment_slope"], s["fragment_slope_err"], s["fragment_slope_spread"], s["unbound_mass_fraction"],
+             s["unbound_mass_fraction_per_particle"])
     return AnalysisResult(summary=s, fragments=table, slope=slope, curves=curves, particles=particles,
                           bands=bands, impact_point_m=ip, notes=tuple(notes), options=opts)
 
 
-def _speed_curves(esc: EscapeResult, x: np.ndarray, m: np.ndarray, ip: np.ndarray, alive: np.ndarray,
-                  nbins: int) -> dict[str, dict[str, np.ndarray]]:
-    sp = esc.speed_rel_m_s[alive]
+def _speed_curves(speed: np.ndarray, vesc: np.ndarray | None, unbound: np.ndarray, x: np.ndarray,
+                  m: np.ndarray, ip: np.ndarray, alive: np.ndarray, nbins: int) -> dict[str, dict[str, np.ndarray]]:
+    """Mass per speed bin (bound / unbound per fragment) and per-particle speed vs initial distance
+    from the impact point (mean, max, local escape speed when known, unbound mass per fragment)."""
+    sp = speed[alive]
     mm = m[alive]
-    ub = esc.unbound[alive]
+    ub = unbound[alive]
     smax = float(sp.max()) if sp.size else 1.0
     edges = np.linspace(0.0, smax * (1 + 1e-9) if smax > 0 else 1.0, nbins + 1)
     hist = {"speed_lo_m_s": edges[:-1], "speed_hi_m_s": edges[1:],
@@ -278,12 +365,13 @@ def _speed_curves(esc: EscapeResult, x: np.ndarray, m: np.ndarray, ip: np.ndarra
     idx = np.clip(np.searchsorted(redges, r, side="right") - 1, 0, nbins - 1)
     cnt = np.bincount(idx, minlength=nbins)
     msum = np.bincount(idx, weights=mm, minlength=nbins)
-    mean_v = np.bincount(idx, weights=mm * sp, minlength=nbins) / np.where(msum > 0, msum, 1.0)
+    safe = np.where(msum > 0, msum, 1.0)
+    mean_v = np.bincount(idx, weights=mm * sp, minlength=nbins) / safe
     vmax = np.zeros(nbins)
     np.maximum.at(vmax, idx, sp)
-    vesc = np.bincount(idx, weights=mm * esc.escape_speed_m_s[alive], minlength=nbins) / np.where(msum > 0, msum, 1.0)
     unb = np.bincount(idx, weights=mm * ub, minlength=nbins)
     svd = {"distance_lo_m": redges[:-1], "distance_hi_m": redges[1:], "n_particles": cnt.astype(float),
-           "mean_speed_m_s": mean_v, "max_speed_m_s": vmax, "mean_escape_speed_m_s": vesc,
-           "unbound_mass_kg": unb, "mass_kg": msum}
+           "mean_speed_m_s": mean_v, "max_speed_m_s": vmax, "unbound_mass_kg": unb, "mass_kg": msum}
+    if vesc is not None:
+        svd["mean_escape_speed_m_s"] = np.bincount(idx, weights=mm * vesc[alive], minlength=nbins) / safe
     return {"speed_hist": hist, "speed_vs_distance": svd}

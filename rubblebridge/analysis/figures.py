@@ -4,9 +4,14 @@ The folder is named after the archive: ``RUN.h5`` -> ``RUN_figures/``
 (:func:`figures_dir`). Figures use matplotlib's Agg canvas directly (no
 pyplot state), so they work headless and in worker processes.
 
-* ``fragment_cdf``: N(>=m) of fragments (largest remnant excluded) with the fit;
-* ``speed_distribution``: mass per relative-speed bin, bound vs unbound, and
-  speed vs initial distance from the impact point with the local escape speed;
+* ``fragment_cdf``: N(>=m) of fragments (largest remnant excluded) with Poisson
+  error bars and the fitted model itself (:func:`.distribution.model_n_ge`, the
+  truncated power law over the fit range; its values at the data are in the CSV);
+* ``speed_distribution``: mass per relative-speed bin, bound vs unbound (per
+  fragment); per-particle speed vs initial distance from the impact point with
+  the local escape speed (diagnostic); each fragment's speed relative to the
+  bound aggregate vs its initial distance from the impact point, bound / unbound,
+  with its mutual escape speed;
 * ``slice_displacement`` / ``slice_damage`` / ``slice_pebble``: a slab through
   the impact point (final positions) coloured by displacement, damage, pebble id;
 * ``mlr_vs_q`` (campaigns): M_lr / M_target vs Q with Q*_D and its bracket.
@@ -24,6 +29,7 @@ import numpy as np
 
 from ..model import Body, Snapshot
 from .displacement import slice_mask
+from .distribution import model_n_ge
 from .qstar import QSTAR_NOTE, QStar
 
 log = logging.getLogger("rubblebridge.analysis.figures")
@@ -78,32 +84,59 @@ def _save(fig, path: Path) -> Path:
 # --------------------------------------------------------------------------- single run
 
 
-def plot_fragment_cdf(result, outdir: Path) -> list[Path]:
+def cdf_model_columns(result) -> dict[str, np.ndarray]:
+    """The fragment-CDF figure's data: mass_kg, n_greater_equal, poisson_err (sqrt N), in_fit (1/0),
+    model_n_greater_equal (the fitted model at each mass; NaN outside the fit range or unfitted)."""
     c = result.curves["fragment_cdf"]
     s = result.slope
+    m, N = c["mass_kg"], c["n_greater_equal"]
+    in_fit = (m >= s.m_lo_kg * (1 - 1e-9)) & (m <= s.m_hi_kg * (1 + 1e-9))
+    model = np.full(m.shape, np.nan)
+    if math.isfinite(s.slope):
+        model[in_fit] = model_n_ge(s, m[in_fit])
+    return {"mass_kg": m, "n_greater_equal": N, "poisson_err": np.sqrt(N), "in_fit": in_fit.astype(int),
+            "model_n_greater_equal": model}
+
+
+def plot_fragment_cdf(result, outdir: Path) -> list[Path]:
+    s = result.slope
+    cols = cdf_model_columns(result)
+    m, N, fit = cols["mass_kg"], cols["n_greater_equal"], cols["in_fit"].astype(bool)
+    summ = result.summary
     fig = _figure()
     ax = fig.add_subplot()
-    m, N = c["mass_kg"], c["n_greater_equal"]
     if m.size:
-        ax.loglog(m, N, "o", ms=3, label="fragments (largest remnant excluded)")
+        ax.errorbar(m[fit], N[fit], yerr=np.sqrt(N[fit]), fmt="o", ms=3, lw=0.6, color="C0",
+                    label=f"fragments in the fit ({s.n})")
+        ax.errorbar(m[~fit], N[~fit], yerr=np.sqrt(N[~fit]), fmt="o", ms=3, lw=0.6, color="0.6", mfc="none",
+                    label=f"not fitted (< {summ.get('fragment_fit_min_particles', '?')} particles: "
+                          f"{summ.get('n_fragments_below_fit', '?')})")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
     if math.isfinite(s.slope):
-        mm = np.geomspace(s.m_lo_kg, s.m_hi_kg, 50)
-        sel = (m >= s.m_lo_kg) & (m <= s.m_hi_kg)
-        # the fitted line passes through the count at the bottom of the fit range
-        n_lo = N[sel].max() if sel.any() else 1.0
-        ax.loglog(mm, n_lo * (mm / s.m_lo_kg) ** s.slope, "-",
-                  label=f"fit: slope {s.slope:.3f} ± {s.slope_err:.3f} ({s.n} fragments)")
+        lo = s.a_kg + (0.5 * s.quantum_kg if math.isfinite(s.quantum_kg) else 0.0)
+        hi = s.c_kg - (0.5 * s.quantum_kg if math.isfinite(s.quantum_kg) else 0.0)
+        mm = np.geomspace(max(lo, s.m_lo_kg), hi, 200)
+        ax.plot(mm, model_n_ge(s, mm), "-", color="C1",
+                label=f"fitted model: slope {s.slope:.3f} ± {s.slope_err:.3f} (stat.), "
+                      f"estimator spread {s.slope_spread:.3f}")
     else:
         ax.text(0.05, 0.05, "no slope fit: " + s.reason, transform=ax.transAxes, fontsize=7, wrap=True)
     ax.set_xlabel("fragment mass m (kg)")
     ax.set_ylabel("N(≥ m)")
-    ax.set_title(f"M_lr/M_target = {result.summary['m_lr_fraction']:.4f}")
+    ax.set_title(f"M_lr/M_target = {summ['m_lr_fraction']:.4f}, link {summ.get('link_length_factor', 1):.3g} dx",
+                 fontsize=9)
     if m.size:
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
     out = [_save(fig, outdir / "fragment_cdf.png")]
-    out.append(write_csv(outdir / "fragment_cdf.csv", {"mass_kg": m, "n_greater_equal": N},
-                         [f"fragment_slope = {s.slope!r} +- {s.slope_err!r} (N(>=m) ~ m^slope, MLE)",
-                          f"fit range {s.m_lo_kg!r} .. {s.m_hi_kg!r} kg, n = {s.n}", s.reason or "fit ok"]))
+    out.append(write_csv(outdir / "fragment_cdf.csv", cols,
+                         [f"fragment_slope = {s.slope!r} +- {s.slope_err!r} (N(>=m) ~ m^slope, truncated MLE; "
+                          f"statistical 1 sigma)",
+                          f"estimators: lsq line {s.slope_lsq!r}, lsq model {s.slope_lsq_model!r}, "
+                          f"spread {s.slope_spread!r}",
+                          f"fit range {s.m_lo_kg!r} .. {s.m_hi_kg!r} kg, n = {s.n}, above it {s.n_above}; "
+                          f"truncation [{s.a_kg!r}, {s.c_kg!r}] kg, particle mass {s.quantum_kg!r} kg",
+                          s.reason or "fit ok"]))
     out.append(write_csv(outdir / "fragments.csv", result.fragments.columns()))
     return out
 
@@ -112,31 +145,48 @@ def plot_speed_distribution(result, outdir: Path) -> list[Path]:
     if "speed_hist" not in result.curves:
         return []
     hst, svd = result.curves["speed_hist"], result.curves["speed_vs_distance"]
-    fig = _figure(2)
-    ax1, ax2 = fig.subplots(1, 2)
+    fsp = result.curves.get("fragment_speeds")
+    fig = _figure(3)
+    ax1, ax2, ax3 = fig.subplots(1, 3)
     ctr = 0.5 * (hst["speed_lo_m_s"] + hst["speed_hi_m_s"])
     width = hst["speed_hi_m_s"] - hst["speed_lo_m_s"]
-    ax1.bar(ctr, hst["bound_mass_kg"], width=width, alpha=0.6, label="bound")
-    ax1.bar(ctr, hst["unbound_mass_kg"], width=width, alpha=0.6, label="unbound")
+    ax1.bar(ctr, hst["bound_mass_kg"], width=width, alpha=0.6, label="bound (per fragment)")
+    ax1.bar(ctr, hst["unbound_mass_kg"], width=width, alpha=0.6, label="unbound (per fragment)")
     if (hst["bound_mass_kg"] > 0).any() or (hst["unbound_mass_kg"] > 0).any():
         ax1.set_yscale("log")
-    ax1.set_xlabel("speed relative to the largest remnant (m/s)")
+    ax1.set_xlabel("particle speed relative to the largest remnant (m/s)")
     ax1.set_ylabel("mass per bin (kg)")
-    ax1.set_title(f"unbound mass fraction {result.summary['unbound_mass_fraction']:.4g}")
+    ax1.set_title(f"unbound mass fraction {result.summary['unbound_mass_fraction']:.4g} (per fragment)", fontsize=9)
     ax1.legend(fontsize=8)
     r = 0.5 * (svd["distance_lo_m"] + svd["distance_hi_m"])
     has = svd["n_particles"] > 0
     ax2.plot(r[has], svd["mean_speed_m_s"][has], "o-", ms=3, label="mass-weighted mean speed")
     ax2.plot(r[has], svd["max_speed_m_s"][has], "^-", ms=3, label="max speed")
-    ax2.plot(r[has], svd["mean_escape_speed_m_s"][has], "--", label="local escape speed")
+    if "mean_escape_speed_m_s" in svd:
+        ax2.plot(r[has], svd["mean_escape_speed_m_s"][has], "--", label="local escape speed (per particle)")
     ax2.set_xlabel("initial distance from the impact point (m)")
-    ax2.set_ylabel("speed (m/s)")
+    ax2.set_ylabel("particle speed (m/s)")
     if (svd["max_speed_m_s"][has] > 0).any():
         ax2.set_yscale("log")
     ax2.legend(fontsize=8)
-    return [_save(fig, outdir / "speed_distribution.png"),
-            write_csv(outdir / "speed_histogram.csv", hst),
-            write_csv(outdir / "speed_vs_distance.csv", svd)]
+    out = []
+    if fsp is not None and fsp["mass_kg"].size > 1:
+        b = fsp["bound"][1:] > 0.5
+        r0, sp, ve, mk = (fsp[k][1:] for k in ("initial_distance_from_impact_m", "speed_rel_m_s",
+                                                "escape_speed_m_s", "mass_kg"))
+        size = 4 + 40 * (mk / mk.max()) ** 0.5
+        ax3.scatter(r0[b], sp[b], s=size[b], c="C0", label="bound", linewidths=0)
+        ax3.scatter(r0[~b], sp[~b], s=size[~b], c="C1", label="unbound", alpha=0.5, linewidths=0)
+        ax3.scatter(r0, ve, s=2, c="k", marker="_", label="mutual escape speed")
+        if (sp > 0).any():
+            ax3.set_yscale("log")
+        ax3.legend(fontsize=8)
+        out.append(write_csv(outdir / "fragment_speeds.csv", fsp))
+    ax3.set_xlabel("fragment's initial distance from the impact point (m)")
+    ax3.set_ylabel("speed relative to the bound aggregate (m/s)")
+    ax3.set_title("fragments and free particles (largest remnant excluded)", fontsize=9)
+    return [_save(fig, outdir / "speed_distribution.png"), write_csv(outdir / "speed_histogram.csv", hst),
+            write_csv(outdir / "speed_vs_distance.csv", svd)] + out
 
 
 def plot_slices(result, initial: Body, final: Snapshot, outdir: Path) -> list[Path]:

@@ -1,8 +1,17 @@
 """Fragments: connected components of intact particles (MODEL.md §10).
 
-Two particles i, j are *linked* when ``|x_i - x_j| <= f * (h_i + h_j) / 2``
-(``f`` = link-length factor, default 1, i.e. one smoothing length; a relative
-tolerance of 1e-9 keeps lattice neighbours at exactly one h linked). Only
+Two particles i, j are *linked* when ``|x_i - x_j| <= f * (s_i + s_j) / 2``
+with ``s`` a length scale per particle and ``f`` the link-length factor (a
+relative tolerance of 1e-9 keeps neighbours at exactly ``f s`` linked).
+:func:`analyse` uses ``s`` = the lattice spacing dx of the initial body (the
+nearest-neighbour distance, cubic and hcp alike; :func:`lattice_geometry`), not
+the smoothing length, and ``f`` = :data:`DEFAULT_LINK_FACTOR` = 1.2: both
+lattices have their first neighbour shell at dx and their second at sqrt(2) dx,
+so 1.2 dx links every first-shell pair with a margin of 20 % for the strain of
+intact material (elastic strains are ~1e-3) and stays 15 % below the second
+shell, so fragments touching only along an edge (cubic) are not merged. The
+published "within one smoothing length" (f = 1 at h = dx) sits on the first
+shell itself: a 1e-7 stretch splits an intact body into single particles. Only
 *eligible* particles take part: not eroded and, with the damage proxy
 ``"damage"``, ``D < damage_threshold`` (default 1: fully damaged particles
 belong to no fragment).
@@ -31,6 +40,45 @@ log = logging.getLogger("rubblebridge.analysis.fragments")
 
 DAMAGE_PROXIES = ("damage", "geometry")
 _REL_TOL = 1e-9
+#: default link length in units of the lattice spacing (nearest-neighbour distance)
+DEFAULT_LINK_FACTOR = 1.2
+#: second neighbour shell of the cubic and the hcp lattice, in nearest-neighbour distances
+SECOND_SHELL = 2.0 ** 0.5
+
+
+@dataclass(frozen=True)
+class LatticeGeometry:
+    """What the initial body's particle arrangement says about its lattice.
+
+    spacing_m: median nearest-neighbour distance (m; the lattice spacing dx for cubic
+    and hcp); lattice: 'cubic' (most first-shell neighbours 6), 'hcp' (12) or 'irregular';
+    max_first_shell: the largest number of neighbours within (1 + sqrt 2)/2 spacings.
+    """
+
+    spacing_m: float
+    lattice: str
+    max_first_shell: int
+
+
+def lattice_geometry(position: np.ndarray, fallback_spacing: float, *, sample: int = 20000,
+                     seed: int = 0) -> LatticeGeometry:
+    """Measure the lattice spacing (median nearest-neighbour distance, m) and type of a set of
+    initial positions; ``fallback_spacing`` (m) for fewer than two particles. Deterministic
+    (a fixed-seed sample of ``sample`` particles is queried)."""
+    x = np.ascontiguousarray(position, dtype=np.float64)
+    n = x.shape[0]
+    if n < 2:
+        return LatticeGeometry(float(fallback_spacing), "irregular", 0)
+    tree = cKDTree(x)
+    q = x if n <= sample else x[np.random.default_rng(seed).choice(n, sample, replace=False)]
+    d, _ = tree.query(q, k=2)
+    dx = float(np.median(d[:, 1]))
+    if not dx > 0:  # coincident particles: fall back to the declared spacing
+        dx = float(fallback_spacing)
+    cnt = tree.query_ball_point(q, 0.5 * (1.0 + SECOND_SHELL) * dx, return_length=True) - 1
+    top = int(cnt.max()) if cnt.size else 0
+    lattice = {6: "cubic", 12: "hcp"}.get(top, "irregular")
+    return LatticeGeometry(dx, lattice, top)
 
 
 def eligible_mask(damage: np.ndarray | None, eroded: np.ndarray | None, n: int, *,
@@ -47,7 +95,8 @@ def eligible_mask(damage: np.ndarray | None, eroded: np.ndarray | None, n: int, 
 
 
 def link_pairs(position: np.ndarray, h: np.ndarray, factor: float = 1.0) -> np.ndarray:
-    """All linked pairs (P, 2) int, i < j: ``|x_i - x_j| <= factor * (h_i + h_j) / 2``."""
+    """All linked pairs (P, 2) int, i < j: ``|x_i - x_j| <= factor * (h_i + h_j) / 2``
+    (``h``: length scale per particle or one scalar, m)."""
     x = np.ascontiguousarray(position, dtype=np.float64)
     h = np.broadcast_to(np.asarray(h, dtype=np.float64), (x.shape[0],))
     if not factor > 0:
@@ -78,7 +127,8 @@ def label_components(n: int, pairs: np.ndarray) -> np.ndarray:
 def find_fragments(position: np.ndarray, h: np.ndarray, mass: np.ndarray, mask: np.ndarray | None = None,
                    *, link_length_factor: float = 1.0) -> np.ndarray:
     """Fragment id per particle (N,) int64: 0 = most massive fragment, 1 the next, ...; -1 = not
-    eligible (``mask`` False). Ties in mass are broken by the lowest particle index."""
+    eligible (``mask`` False). Ties in mass are broken by the lowest particle index.
+    ``h``: the length scale (m, scalar or per particle) the factor multiplies."""
     x = np.asarray(position, dtype=np.float64)
     n = x.shape[0]
     m = np.broadcast_to(np.asarray(mass, dtype=np.float64), (n,))
