@@ -37,11 +37,33 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"rubblebridge: error: {message}\n")
 
 
+def _overrides(args) -> dict:
+    """``--set KEY=VALUE`` options as the ``overrides`` of ``Run.from_toml``."""
+    from .runfile import parse_override
+
+    return dict(parse_override(s) for s in (getattr(args, "set", None) or ()))
+
+
 def _cmd_run(args) -> int:
     from .run import Run
+    from .runfile import STAGES
 
-    run = Run.from_toml(args.file, output=args.output, progress=not args.no_progress)
-    summaries = run.execute(until=args.until, from_stage=getattr(args, "from"))
+    run = Run.from_toml(args.file, output=args.output, overrides=_overrides(args), progress=not args.no_progress)
+    if args.output:
+        from .runfile import check_archive_path
+
+        check_archive_path(args.output, "--output")
+    until, cfg = args.until, run.config
+    blocked = cfg.blocked(until)
+    if blocked is not None:  # a table left out: run what can run, or say why not
+        stage, why = blocked
+        last = [s for s in cfg.stages if STAGES.index(s) < STAGES.index(stage)]
+        if until is not None or not last:
+            can = f"it can run {', '.join(last)} (--until {last[-1]})" if last else "it can run no stage"
+            raise InputError(f"stage {stage}: {why}; {can}")
+        log.info("stopping after %s: stage %s cannot run: %s", last[-1], stage, why)
+        until = last[-1]
+    summaries = run.execute(until=until, from_stage=getattr(args, "from"))
     from .run import mpi_comm
 
     comm = mpi_comm()
@@ -80,9 +102,12 @@ def _fmt(v) -> str:
 def _cmd_validate(args) -> int:
     from . import runfile
 
-    cfg = runfile.load(args.file)
+    cfg = runfile.load(args.file, _overrides(args), static=False)
+    runfile.check(cfg, campaign=True)
     print(f"{args.file}: valid (seed {cfg.seed}; backends: "
           + ", ".join(f"{k}={v or 'none'}" for k, v in cfg.backends.items()) + ")")
+    print(f"stages it can run: {', '.join(cfg.stages) or '(none)'}"
+          + "".join(f"; not {s}: {why}" for s, why in cfg.missing.items()))
     return 0
 
 
@@ -104,8 +129,18 @@ def _cmd_backends(args) -> int:
 
 
 def _cmd_info(args) -> int:
+    from pathlib import Path
+
     from .archive import Archive
 
+    p = Path(args.archive)
+    if p.is_dir():
+        raise InputError(f"{args.archive}: is a folder, not a run archive")
+    if p.is_file():
+        import h5py
+
+        if not h5py.is_hdf5(p):
+            raise InputError(f"{args.archive}: not an HDF5 file, so not a run archive")
     a = Archive(args.archive)
     summaries = a.summaries() if a.exists else None
     if summaries is None:
@@ -142,10 +177,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--until", choices=STAGES, help="stop after this stage")
     r.add_argument("--from", choices=STAGES, help="recompute from this stage on")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
+                   help="override a run-file value (TOML value, else a string), e.g. --set impact.speed=3e3; "
+                        "repeatable")
     r.set_defaults(func=_cmd_run)
 
     v = sub.add_parser("validate", help="check a run file without running it")
     v.add_argument("file")
+    v.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
+                   help="override a run-file value, as for run; repeatable")
     v.set_defaults(func=_cmd_validate)
 
     b = sub.add_parser("backends", help="list the installed backends of every role")
@@ -211,7 +251,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split())
+    from .errors import clip
+
+    return clip(str(e))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -17,23 +17,31 @@
     [analysis]  link_length_factor = 1.0
     [output]    path = "runs/quickstart.h5"
 
-Messages name the key, the bad value and the allowed range or choices.
+Messages name the key, the bad value and the allowed range or choices. A run file may
+omit the tables of stages it does not run (``RunConfig.stages`` lists the stages it can run).
+Numbers are checked for their type, range and physical plausibility (speeds below c,
+particle counts within the machine's memory) before anything runs; :func:`check` adds what
+needs a file: it loads the shape, checks the archive path and the analysis gravity backend.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import importlib
 import json
+import math
+import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from .errors import InputError
+from .errors import InputError, show
 from .model import Material
-from .options import Options, opt
+from .options import INT_MAX, Options, opt
 
 #: stage tables whose options live in a module of the host
 SECTION_OPTIONS: dict[str, tuple[str, str]] = {
@@ -50,6 +58,8 @@ BACKEND_SECTIONS: dict[str, tuple[str, str]] = {
     "solver": ("solver", "lammps-smd"),
     "gravity": ("gravity", "kdtree"),
 }
+#: backend tables of optional stages: absent table -> stage off (backend None, nothing validated)
+OPTIONAL_STAGE_SECTIONS: tuple[str, ...] = ()
 TOP_LEVEL_KEYS = ("seed", "name", "description")
 OTHER_SECTIONS = ("material", "output", "campaign")
 ALL_SECTIONS = (*SECTION_OPTIONS, *BACKEND_SECTIONS, *OTHER_SECTIONS)
@@ -64,6 +74,29 @@ STAGE_INPUTS: dict[str, tuple[str, ...]] = {
     "analysis": ("analysis",),
 }
 STAGES = tuple(STAGE_INPUTS)
+#: the tables each stage needs (a table left out may only be left out if it has no required key)
+STAGE_TABLES: dict[str, tuple[str, ...]] = {
+    "pebbles": ("pebbles",),
+    "aggregate": ("aggregate",),
+    "excise": ("shape", "excise", "fill"),   # the contact gap is the filler's h
+    "fill": ("fill",),
+    "impact": ("impact", "solver", "gravity"),
+    "analysis": ("analysis",),
+}
+
+#: deepest nesting of tables and lists a run file may use
+MAX_DEPTH = 16
+#: longest string value (paths included; Linux PATH_MAX is 4096 bytes)
+MAX_STRING = 4096
+#: largest run file read, bytes
+MAX_FILE_BYTES = 4 * 2**20
+#: memory estimates (bytes per item) for the size checks: SPH particle (engine + archive
+#: copies), pebble (aggregator), sample point of the excision estimator
+BYTES_PER_PARTICLE = 2048
+BYTES_PER_PEBBLE = 4096
+BYTES_PER_SAMPLE = 64
+#: particle ids are 32-bit in the archive and in LAMMPS
+MAX_PARTICLES = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -98,6 +131,18 @@ class RunConfig:
     material: Material
     path: Path | None = None
     overrides: dict = field(default_factory=dict)
+    #: the stages this run file can run, in order (a prefix of STAGES)
+    stages: tuple[str, ...] = STAGES
+    #: stage -> why it cannot run (a table it needs is left out)
+    missing: dict = field(default_factory=dict)
+
+    def blocked(self, until: str | None = None) -> tuple[str, str] | None:
+        """(stage, why) of the first stage up to ``until`` (default: all) that this run file
+        cannot run because a table it needs is left out; None when all can run."""
+        for stage, why in self.missing.items():
+            if until is None or STAGES.index(stage) <= STAGES.index(until):
+                return stage, why
+        return None
 
     def stage_hash(self, stage: str) -> str:
         """Hash of everything that feeds ``stage`` (its inputs and all earlier stages')."""
@@ -122,8 +167,133 @@ class RunConfig:
 
 def _check_table(name: str, value: Any) -> dict:
     if not isinstance(value, Mapping):
-        raise InputError(f"{name} = {value!r}: must be a table ([{name}])")
+        raise InputError(f"{name} = {show(value)}: must be a table ([{name}])")
     return dict(value)
+
+
+def _key_text(key: str) -> str:
+    return key if len(key) <= 40 and re.fullmatch(r"[\w.\-\[\]]*", key) else show(key, 40)
+
+
+def check_values(data: Any, where: str = "") -> None:
+    """Refuse what no option can take, wherever it is: nesting deeper than MAX_DEPTH,
+    integers beyond 64 bits, strings longer than MAX_STRING, NUL characters."""
+    stack = [(data, where, 0)]
+    while stack:
+        value, key, depth = stack.pop()
+        name = key or "run file"
+        if depth > MAX_DEPTH:
+            raise InputError(f"{_key_text(key)}: nested deeper than {MAX_DEPTH} tables/lists")
+        if isinstance(value, Mapping):
+            for k, v in value.items():
+                if len(k) > 100:
+                    raise InputError(f"{_key_text(key + '.' + k if key else k)}: key longer than 100 characters")
+                stack.append((v, f"{key}.{k}" if key else k, depth + 1))
+        elif isinstance(value, (list, tuple)):
+            if len(value) > 100_000:
+                raise InputError(f"{_key_text(name)}: a list of {len(value)} entries (at most 100000)")
+            stack.extend((v, f"{key}[{i}]", depth + 1) for i, v in enumerate(value))
+        elif isinstance(value, bool):
+            continue
+        elif isinstance(value, int) and not -INT_MAX - 1 <= value <= INT_MAX:
+            raise InputError(f"{_key_text(name)} = {show(value)}: must be a 64-bit integer (|n| < 2**63)")
+        elif isinstance(value, str):
+            if len(value) > MAX_STRING and key != "description":
+                raise InputError(f"{_key_text(name)} = {show(value)}: longer than {MAX_STRING} characters")
+            if "\0" in value:
+                raise InputError(f"{_key_text(name)} = {show(value)}: must not contain NUL characters")
+
+
+def _physical_memory() -> int:
+    """Bytes of physical memory (0 when unknown)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return 0
+
+
+def _check_count(key: str, count: float, what: str, per_item: int) -> None:
+    """``count`` items of ``per_item`` bytes must fit in memory (and 32-bit ids)."""
+    mem = _physical_memory()
+    if not math.isfinite(count) or count > MAX_PARTICLES:
+        raise InputError(f"{key}: gives ~{count:.3g} {what}, more than 2**31 - 1 (32-bit particle ids)")
+    if mem and count * per_item > mem:
+        raise InputError(f"{key}: gives ~{count:.3g} {what} (~{count * per_item / 2**30:.3g} GiB), more than "
+                         f"this machine's {mem / 2**30:.3g} GiB of memory holds")
+
+
+def _site_volume(fill: Any) -> float | None:
+    dx = getattr(fill, "dx", None)
+    if not isinstance(dx, (int, float)) or not dx > 0:
+        return None
+    return dx**3 / math.sqrt(2.0) if getattr(fill, "lattice", "cubic") == "hcp" else dx**3
+
+
+def _check_sizes(options: Mapping[str, Any], material: Material, shape_volume: float | None = None) -> None:
+    """Plausibility of sizes and counts: particles from volume / dx^3 within memory,
+    pebble and sample counts, the material's sound speed below c."""
+    from .options import C_LIGHT
+
+    c = material.longitudinal_wave_speed
+    if not (math.isfinite(c) and c < C_LIGHT):
+        raise InputError(f"material: sound speed sqrt((K + 4 G / 3) / rho0) = {c:.3g} m/s must be below "
+                         "the speed of light c = 299792458 m/s")
+    peb = options.get("pebbles")
+    if peb is not None:
+        _check_count(f"pebbles.n = {peb.n}", peb.n, "pebbles", BYTES_PER_PEBBLE)
+    ex = options.get("excise")
+    if ex is not None:
+        _check_count(f"excise.n_estimate = {ex.n_estimate}", ex.n_estimate, "sample points", BYTES_PER_SAMPLE)
+    fill = options.get("fill")
+    v_site = _site_volume(fill)
+    if v_site is None:
+        return
+    shape = options.get("shape")
+    if shape_volume is None and shape is not None:
+        if shape.scale_to_volume is not None:
+            shape_volume = shape.scale_to_volume
+        elif shape.scale_to_radius is not None:
+            shape_volume = 4.0 / 3.0 * math.pi * shape.scale_to_radius**3
+        elif shape.kind == "sphere" and shape.radius is not None:
+            shape_volume = 4.0 / 3.0 * math.pi * shape.radius**3
+        elif shape.kind == "ellipsoid" and shape.semi_axes is not None:
+            shape_volume = 4.0 / 3.0 * math.pi * math.prod(shape.semi_axes)
+    porosity = getattr(fill, "bulk_porosity", 0.0)
+    porosity = porosity if isinstance(porosity, float) and 0.0 <= porosity < 1.0 else 0.0
+    if shape_volume is not None:
+        n = shape_volume * (1.0 - porosity) / v_site
+        _check_count(f"fill.dx = {fill.dx:g} m", n, "target particles (shape volume x (1 - porosity) / dx^3)",
+                     BYTES_PER_PARTICLE)
+    imp = options.get("impact")
+    if imp is not None:
+        n_imp = 4.0 / 3.0 * math.pi * imp.radius**3 / v_site
+        _check_count(f"impact.radius = {imp.radius:g} m", n_imp,
+                     f"projectile particles at fill.dx = {fill.dx:g} m", BYTES_PER_PARTICLE)
+
+
+def _check_mesh_path(shape: Any, base_dir: Path) -> None:
+    """A mesh path must name a readable file of a known format (read by :func:`check`)."""
+    path = getattr(shape, "path", None)
+    if not path:
+        return
+    mesh = Path(path)
+    mesh = mesh if mesh.is_absolute() else Path(base_dir) / mesh
+    if len(str(mesh)) > 4000 or any(len(part) > 255 for part in mesh.parts):
+        raise InputError(f"shape.path = {show(path)}: path too long (at most 255 characters per name)")
+    try:
+        is_file = mesh.is_file()
+        is_dir = not is_file and mesh.is_dir()
+    except OSError as e:
+        raise InputError(f"shape.path = {show(path)}: cannot be read ({e.strerror})") from None
+    if is_dir:
+        raise InputError(f"shape.path = {show(path)}: is a folder, not a mesh file")
+    if not is_file:
+        raise InputError(f"shape.path = {show(path)}: no such file (looked for {show(str(mesh))})")
+    ext = "".join(mesh.suffixes[-1:]).lower()
+    known = (".obj", ".tab", ".txt", ".dat", ".plt", ".ply", ".stl", ".off", ".glb", ".gltf")
+    if ext not in known:
+        raise InputError(f"shape.path = {show(path)}: unknown mesh format {ext or '(no extension)'!r}; "
+                         "use .obj, .tab, .txt (nv nf), .ply or .stl")
 
 
 def parse(data: Mapping[str, Any], *, base_dir: str | Path = ".", text: str = "", name: str = "run",
@@ -135,83 +305,202 @@ def parse(data: Mapping[str, Any], *, base_dir: str | Path = ".", text: str = ""
             continue
         if key not in ALL_SECTIONS:
             if isinstance(value, Mapping):
-                raise InputError(f"[{key}]: unknown section; valid sections are: {', '.join(ALL_SECTIONS)}")
-            raise InputError(f"{key}: unknown top-level key; valid keys are: {', '.join(TOP_LEVEL_KEYS)} "
+                raise InputError(f"[{_key_text(key)}]: unknown section; valid sections are: "
+                                 f"{', '.join(ALL_SECTIONS)}")
+            raise InputError(f"{_key_text(key)}: unknown top-level key; valid keys are: {', '.join(TOP_LEVEL_KEYS)} "
                              f"and the sections {', '.join(ALL_SECTIONS)}")
+    check_values(data)
     seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise InputError(f"seed = {seed!r}: must be an integer >= 0")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= INT_MAX:
+        raise InputError(f"seed = {show(seed)}: must be an integer >= 0 and < 2**63")
     run_name = data.get("name", name)
-    if not isinstance(run_name, str) or not run_name or any(c in run_name for c in "/\\\0"):
-        raise InputError(f"name = {run_name!r}: must be a non-empty string without path separators")
+    if (not isinstance(run_name, str) or not run_name or len(run_name) > 200
+            or any(c in run_name for c in "/\\\0") or not run_name.isprintable()):
+        raise InputError(f"name = {show(run_name)}: must be a non-empty string of at most 200 printable "
+                         "characters without path separators")
+    if not isinstance(data.get("description", ""), str):
+        raise InputError(f"description = {show(data['description'])}: must be a string")
     tables = {k: _check_table(k, v) for k, v in data.items() if k in ALL_SECTIONS}
-    material = Material.from_mapping(tables.get("material"), where="material")
+    material = _material(tables.get("material"))
     options: dict[str, Any] = {"output": OutputOptions.from_mapping(tables.get("output"), where="output")}
     backends: dict[str, str | None] = {}
+    absent: dict[str, str] = {}   # table left out whose defaults do not make a valid table -> why
     from .plugins import get_registry
 
     wanted = set(sections) if sections is not None else None
     for section in SECTION_OPTIONS:
         if wanted is not None and section not in wanted:
             continue
-        if section in tables or section != "analysis":
-            cls = _load_options_class(section)
-            options[section] = cls.from_mapping(tables.get(section, {}), where=section)
-    shape = options.get("shape")
-    if shape is not None and getattr(shape, "path", None):
-        mesh = Path(shape.path)
-        mesh = mesh if mesh.is_absolute() else Path(base_dir) / mesh
-        if not mesh.is_file():
-            raise InputError(f"shape.path = {shape.path!r}: no such file (looked for {mesh})")
+        cls = _load_options_class(section)
+        if section in tables:
+            options[section] = cls.from_mapping(tables[section], where=section)
+        else:
+            try:
+                options[section] = cls.from_mapping({}, where=section)
+            except InputError as e:  # a left-out table: the stages that need it cannot run
+                absent[section] = str(e)
+    _check_mesh_path(options.get("shape"), Path(base_dir))
     for section, (role, default) in BACKEND_SECTIONS.items():
+        if section in OPTIONAL_STAGE_SECTIONS and section not in tables:
+            backends[section] = None
+            continue
         table = tables.get(section, {})
         bname = table.get("backend", default)
-        if not isinstance(bname, str):
-            raise InputError(f"{section}.backend = {bname!r}: must be a string")
+        if not isinstance(bname, str) or not bname:
+            raise InputError(f"{section}.backend = {show(bname)}: must be the name of a {role} backend "
+                             f"(rubblebridge backends lists them)")
         if section == "gravity" and bname == "none":
             backends[section] = None
             extra = sorted(set(table) - {"backend"})
             if extra:
-                raise InputError(f"gravity.{extra[0]}: no options allowed with backend = \"none\"")
+                raise InputError(f"gravity.{_key_text(extra[0])}: no options allowed with backend = \"none\"")
             continue
         backends[section] = bname
         if wanted is not None and section not in wanted:
             continue
         cls = get_registry().get(role, bname, where=section)  # BackendNotFound lists the installed ones
-        options[section] = cls.Options.from_mapping(table, where=section)  # messages name section.key
+        if section in tables:
+            options[section] = cls.Options.from_mapping(table, where=section)  # messages name section.key
+        else:
+            try:
+                options[section] = cls.Options.from_mapping({}, where=section)
+            except InputError as e:
+                absent[section] = str(e)
+    if wanted is None:
+        _check_sizes(options, material)
+    stages, missing = _runnable(absent, off=[s for s in OPTIONAL_STAGE_SECTIONS if s not in tables])
     return RunConfig(seed=seed, name=run_name, base_dir=Path(base_dir), text=text, tables=tables,
-                     options=options, backends=backends, material=material, path=path)
+                     options=options, backends=backends, material=material, path=path,
+                     stages=stages, missing=missing)
+
+
+def _runnable(absent: Mapping[str, str], off: Any = ()) -> tuple[tuple[str, ...], dict[str, str]]:
+    """(stages that can run, {first stage that cannot: why}); optional stages that are ``off``
+    (their table left out) are not listed."""
+    can: list[str] = []
+    for stage in STAGES:
+        if stage in off:
+            continue
+        gone = [t for t in STAGE_TABLES.get(stage, (stage,)) if t in absent]
+        if gone:
+            return tuple(can), {stage: f"the run file has no [{gone[0]}] table ({absent[gone[0]]})"}
+        can.append(stage)
+    return tuple(can), {}
+
+
+_MATERIAL_STRINGS = ("name", "eos", "strength")
+
+
+def _material(table: Mapping[str, Any] | None) -> Material:
+    """``[material]``: values checked for their type here (names are strings, the rest finite numbers)."""
+    fields = {f.name for f in dataclasses.fields(Material)}
+    for key, value in (table or {}).items():
+        if key not in fields:
+            continue  # Material.from_mapping names it as unknown
+        if key in _MATERIAL_STRINGS:
+            if not isinstance(value, str):
+                raise InputError(f"material.{_key_text(key)} = {show(value)}: must be a string")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)) or (
+                isinstance(value, int) and abs(value) > 1e300) or not math.isfinite(value):
+            raise InputError(f"material.{_key_text(key)} = {show(value)}: must be a finite number")
+    material = Material.from_mapping(table, where="material")
+    if not material.rho0 < 1e5:
+        raise InputError(f"material.rho0 = {material.rho0:g}: must be below 1e5 kg/m^3 (above any solid)")
+    return material
+
+
+def _path_text(p: Path) -> str:
+    text = str(p)
+    return text if len(text) <= 80 else "..." + text[-77:]
+
+
+def _key_at(text: str, lineno: int) -> str:
+    """The dotted key assigned on line ``lineno`` (1-based) of TOML ``text``, '' if none."""
+    table = ""
+    for i, line in enumerate(text.splitlines()[:lineno], start=1):
+        m = re.match(r"\s*\[+\s*([\w.\-\"' ]+?)\s*\]+", line)
+        if m and "=" not in line.split("]")[0]:
+            table = m.group(1).replace('"', "").replace("'", "").replace(" ", "")
+        elif i == lineno:
+            k = re.match(r"\s*([\w.\-]+)\s*=", line)
+            if k:
+                return _key_text(f"{table}.{k.group(1)}" if table else k.group(1))
+            return _key_text(f"[{table}]") if table else ""
+    return ""
 
 
 def read_toml(path: str | Path, what: str = "run file") -> tuple[str, dict]:
-    """(text, data) of a TOML file; a missing, non-text or broken file is an InputError."""
+    """(text, data) of a TOML file; a missing, non-text or broken file is an InputError.
+    UTF-8 with or without a byte-order mark; messages name the line and its key."""
     p = Path(path)
-    if not p.exists():
-        raise InputError(f"{p}: {what} not found")
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, not a {what}")
+    name = _path_text(p)
     try:
-        text = p.read_text()
+        if not p.exists():
+            raise InputError(f"{name}: {what} not found")
+        if p.is_dir():
+            raise InputError(f"{name}: is a directory, not a {what}")
+        if p.stat().st_size > MAX_FILE_BYTES:
+            raise InputError(f"{name}: {p.stat().st_size} bytes; a {what} has at most {MAX_FILE_BYTES}")
+        raw = p.read_bytes()
+    except OSError as e:
+        raise InputError(f"{name}: cannot read the {what} ({e.strerror or e})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = raw[: e.start].count(b"\n") + 1
+        key = _key_at(raw[: e.start].decode("utf-8", "replace") + "\n", line)
+        raise InputError(f"{name}: line {line}{' (' + key + ')' if key else ''}: not UTF-8 text "
+                         f"(byte 0x{raw[e.start]:02x} at offset {e.start})") from None
+    if "\0" in text:
+        line = text[: text.index("\0")].count("\n") + 1
+        raise InputError(f"{name}: line {line}: NUL character; a {what} is UTF-8 text")
+    try:
         return text, tomllib.loads(text)
-    except UnicodeDecodeError:
-        raise InputError(f"{p}: not a text file") from None
     except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{p}: broken TOML: {e}") from None
+        m = re.search(r"line (\d+)", str(e))
+        key = _key_at(text, int(m.group(1))) if m else ""
+        raise InputError(f"{name}: broken TOML{' at ' + key if key else ''}: {e}") from None
+    except RecursionError:
+        line = max(range(len(text.splitlines()) or 1),
+                   key=lambda i: sum(map((text.splitlines() or [""])[i].count, "[{"))) + 1
+        key = _key_at(text, line)
+        raise InputError(f"{name}: line {line}{' (' + key + ')' if key else ''}: nested deeper than "
+                         f"{MAX_DEPTH} tables/lists") from None
+    except ValueError as e:  # an integer of more than 4300 digits
+        m = re.search(r"\d{4300,}", text)
+        line = text[: m.start()].count("\n") + 1 if m else 0
+        key = _key_at(text, line) if line else ""
+        raise InputError(f"{name}: line {line}{' (' + key + ')' if key else ''}: an integer of more than "
+                         f"4300 digits (must be a 64-bit integer, |n| < 2**63): {str(e).split(':')[0]}") from None
 
 
-def load(path: str | Path, overrides: Mapping[str, Any] | None = None, **kw: Any) -> RunConfig:
-    """Read and validate a run file. ``overrides``: {"impact.speed": 3000.0, ...}."""
+def load(path: str | Path, overrides: Mapping[str, Any] | None = None, *, static: bool = True,
+         **kw: Any) -> RunConfig:
+    """Read and validate a run file. ``overrides``: {"impact.speed": 3000.0, ...};
+    ``static``: also run :func:`check` (load the shape file, check the archive path)."""
     p = Path(path)
     text, data = read_toml(p)
     data = apply_overrides(data, overrides or {})
     cfg = parse(data, base_dir=p.parent, text=text, name=p.stem, path=p, **kw)
-    return dataclasses.replace(cfg, overrides=dict(overrides or {}))
+    cfg = dataclasses.replace(cfg, overrides=dict(overrides or {}))
+    if static:
+        check(cfg)
+    return cfg
+
+
+_DOTTED = re.compile(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*")
 
 
 def apply_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict:
     """Copy of ``data`` with dotted keys set (``{"impact.radius": 4.0}``)."""
-    out = json.loads(json.dumps(data, default=str)) if overrides else dict(data)
+    if not overrides:
+        return dict(data)
+    check_values(data)
+    out = copy.deepcopy(dict(data))
     for dotted, value in overrides.items():
+        if not isinstance(dotted, str) or not _DOTTED.fullmatch(dotted):
+            raise InputError(f"override {show(dotted)}: must be a dotted run-file key such as impact.speed")
+        check_values(value, dotted)
         parts = dotted.split(".")
         d = out
         for p in parts[:-1]:
@@ -220,3 +509,79 @@ def apply_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> di
                 raise InputError(f"{dotted}: cannot override inside a non-table")
         d[parts[-1]] = value
     return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``--set``: VALUE read as a TOML value (``3e3``, ``true``, ``[1, 0, 0]``,
+    ``"x"``), else taken as a string."""
+    key, sep, value = str(text).partition("=")
+    key = key.strip()
+    if not sep or not _DOTTED.fullmatch(key):
+        raise InputError(f"--set {show(text)}: must be KEY=VALUE with a dotted run-file key (impact.speed=3000)")
+    value = value.strip()
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"] if "\n" not in value else value
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+        parsed = value
+    return key, parsed
+
+
+def check(cfg: RunConfig, *, campaign: bool = False) -> tuple[str, ...]:
+    """What a run would refuse before computing anything, beyond :func:`parse`: the shape
+    (the mesh file is read, edits applied) with its particle count, the archive path, the
+    analysis gravity backend and (``campaign``) the ``[campaign]`` table. Returns cfg.stages."""
+    opts = cfg.options
+    check_archive_path(cfg.archive_path(), "output.path" if opts["output"].path else "name")
+    if "analysis" in opts:
+        name = opts["analysis"].gravity_backend
+        if name != "none":
+            from .plugins import get_registry
+
+            reg = get_registry()
+            avail = [i.name for i in reg.infos("gravity") if i.available]
+            if name not in avail and not (name == "kdtree" and "direct" in avail):
+                raise InputError(f"analysis.gravity_backend = {show(name)}: must be an installed gravity "
+                                 f"backend or 'none'; installed: {', '.join(avail) or '(none)'}")
+    shape_opts = opts.get("shape")
+    if shape_opts is not None and shape_opts.kind == "mesh" and "excise" in cfg.stages:
+        shape = _load_shape(shape_opts, cfg.base_dir)
+        _check_sizes(opts, cfg.material, shape_volume=shape.volume)
+    if campaign and "campaign" in cfg.tables:
+        from .analysis.campaign import Campaign
+
+        data = {**cfg.tables, "seed": cfg.seed, "name": cfg.name}
+        Campaign.from_dict(data, base_dir=cfg.base_dir, default_name=cfg.name)
+    return cfg.stages
+
+
+def check_archive_path(path: str | Path, key: str = "output.path") -> None:
+    """An archive path must name a file (not ``/``, not an existing folder) in a folder."""
+    text = str(path)
+    shown = show(text)
+    if text.strip() in ("", "/", ".", "..") or text.endswith(("/", os.sep)):
+        raise InputError(f"{key} = {shown}: must name an archive file, not a folder")
+    out = Path(text)
+    if len(text) > 4000 or any(len(part) > 255 for part in out.parts):
+        raise InputError(f"{key} = {shown}: too long (at most 255 characters per name)")
+    try:
+        if out.is_dir():
+            raise InputError(f"{key} = {shown}: is an existing folder; must name an archive file")
+        parent = next((q for q in out.absolute().parents if q.exists()), None)
+        if parent is not None and not parent.is_dir():
+            raise InputError(f"{key} = {shown}: {show(str(parent))} is a file, not a folder")
+    except OSError as e:
+        raise InputError(f"{key} = {shown}: {e.strerror or e}") from None
+
+
+def _load_shape(opts: Any, base_dir: Path):
+    """The shape of a run (mesh read, edits applied); any failure is an InputError naming shape.path."""
+    from .shapes import load_shape
+
+    try:
+        return load_shape(opts, base_dir)
+    except InputError as e:
+        msg = str(e)
+        raise InputError(msg if msg.startswith("shape") else f"shape.path = {show(opts.path)}: {msg}") from None
+    except (OSError, ValueError, TypeError, IndexError, KeyError, MemoryError) as e:
+        raise InputError(f"shape.path = {show(opts.path)}: not a readable mesh ({type(e).__name__}: "
+                         f"{show(str(e), 100)})") from None
