@@ -1,7 +1,7 @@
 """Displacement from the initial positions, slices, and crack-like bands (MODEL.md §10).
 
-A *band* is a connected set (link length as for fragments, on the initial
-positions, so it maps onto the body's structure) of non-eroded particles whose
+A *band* is a connected set (link length as for fragments, in units of the
+lattice spacing, on the initial positions, so it maps onto the body's structure) of non-eroded particles whose
 displacement lies in [d_lo, d_hi): material that moved more than its
 surroundings without being thrown out, as along cracks between pebbles. Its
 *length* is the extent along its principal axis (largest eigenvector of the
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fragments import find_fragments
+from .fragments import DEFAULT_LINK_FACTOR, find_fragments
 
 
 def displacement(initial_position: np.ndarray, final_position: np.ndarray) -> np.ndarray:
@@ -57,7 +57,7 @@ def _extent(p: np.ndarray) -> tuple[float, float, float]:
 
 def find_bands(initial_position: np.ndarray, h: np.ndarray, mass: np.ndarray, disp: np.ndarray,
                d_lo: float, d_hi: float, *, include: np.ndarray | None = None, contact: np.ndarray | None = None,
-               link_length_factor: float = 1.0, min_particles: int = 10) -> Bands:
+               link_length_factor: float = DEFAULT_LINK_FACTOR, min_particles: int = 10) -> Bands:
     """Bands of particles with d_lo <= displacement < d_hi (m) of at least ``min_particles``."""
     n = disp.shape[0]
     sel = (disp >= d_lo) & (disp < d_hi)

@@ -94,7 +94,7 @@ def eligible_mask(damage: np.ndarray | None, eroded: np.ndarray | None, n: int, 
     return ok
 
 
-def link_pairs(position: np.ndarray, h: np.ndarray, factor: float = 1.0) -> np.ndarray:
+def link_pairs(position: np.ndarray, h: np.ndarray, factor: float = DEFAULT_LINK_FACTOR) -> np.ndarray:
     """All linked pairs (P, 2) int, i < j: ``|x_i - x_j| <= factor * (h_i + h_j) / 2``
     (``h``: length scale per particle or one scalar, m)."""
     x = np.ascontiguousarray(position, dtype=np.float64)
@@ -125,7 +125,7 @@ def label_components(n: int, pairs: np.ndarray) -> np.ndarray:
 
 
 def find_fragments(position: np.ndarray, h: np.ndarray, mass: np.ndarray, mask: np.ndarray | None = None,
-                   *, link_length_factor: float = 1.0) -> np.ndarray:
+                   *, link_length_factor: float = DEFAULT_LINK_FACTOR) -> np.ndarray:
     """Fragment id per particle (N,) int64: 0 = most massive fragment, 1 the next, ...; -1 = not
     eligible (``mask`` False). Ties in mass are broken by the lowest particle index.
     ``h``: the length scale (m, scalar or per particle) the factor multiplies."""
