@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import InputError
 from .options import Options, opt
-from .shapes import Shape, check_surface_point, lonlat_to_direction
+from .geometry import Shape, check_surface_point, lonlat_to_direction
 
 log = logging.getLogger("rubblebridge.edits")
 
