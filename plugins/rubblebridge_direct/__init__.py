@@ -2,18 +2,17 @@
 
 Softened pair force F_ij = G m_i m_j x_ij / (|x_ij|^2 + zeta)^(3/2); potential
 Phi_i = -G sum_{j!=i} m_j / sqrt(|x_ij|^2 + zeta). Units SI.
+
+The numba kernel is imported on first use, not at plugin load: without numba the
+backend is listed as unavailable (``requires``), not as a broken plugin.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 import rubblebridge
 from rubblebridge.backends import GravityBackend, GravityOptions, check_particles
-
-from ._kernel import direct_sum
 
 
 @dataclass(frozen=True)
@@ -29,6 +28,8 @@ class DirectGravity(GravityBackend):
     Options = DirectOptions
 
     def compute(self, positions, masses):
+        from ._kernel import direct_sum
+
         x, m = check_particles(positions, masses)
         acc, pot = direct_sum(x, m, self.options.softening)
         G = self.options.G
