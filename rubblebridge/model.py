@@ -387,11 +387,14 @@ class Snapshot:
     eroded: np.ndarray | None = None
     #: acceleration from self-gravity as the engine applied it (m s^-2), if recorded
     gravity_acceleration: np.ndarray | None = None
+    #: deviatoric stress S (N,3,3) Pa after the step's radial return, if the engine records it
+    deviatoric_stress: np.ndarray | None = None
 
     ARRAYS = {"gravity_acceleration": (np.float64, (-1, 3)), "position": (np.float64, (-1, 3)), "velocity": (np.float64, (-1, 3)),
               "density": (np.float64, (-1,)), "energy": (np.float64, (-1,)),
               "damage": (np.float64, (-1,)), "pressure": (np.float64, (-1,)),
-              "plastic_strain": (np.float64, (-1,)), "eroded": (np.bool_, (-1,))}
+              "plastic_strain": (np.float64, (-1,)), "eroded": (np.bool_, (-1,)),
+              "deviatoric_stress": (np.float64, (-1, 3, 3))}
 
     def __post_init__(self) -> None:
         # positions of eroded particles may legitimately be anything; keep the finite check

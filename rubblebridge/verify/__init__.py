@@ -9,7 +9,7 @@ API (see :mod:`rubblebridge.verify.base`)::
 
 from .base import (PROBLEMS, Problem, Record, Skipped, Unsupported, all_passed, get_problem, make_solver,
                    register, run_problem, run_suite)
-from . import problems  # noqa: E402,F401  (registers the built-in problems)
+from . import porous, problems, strength  # noqa: E402,F401  (register the built-in problems)
 
 __all__ = ["PROBLEMS", "Problem", "Record", "Skipped", "Unsupported", "all_passed", "get_problem",
            "make_solver", "register", "run_problem", "run_suite"]

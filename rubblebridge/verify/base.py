@@ -8,7 +8,8 @@ chosen by name (``rubblebridge.backend("solver", engine, ...)``).
 
 An engine that cannot express a problem says so: the problem's ``setup`` or the
 engine's ``run`` raises :class:`Unsupported` (reason in the message) and the
-suite records a :class:`Skipped` entry instead of failing.
+suite records a :class:`Skipped` entry: neither a pass nor a failure
+(``passed`` is None; JSON ``"skipped": true, "passed": null``).
 
 Option overrides returned by ``Problem.setup`` use the keys of
 :class:`~rubblebridge.backends.SolverOptions` (``t_end``, ``n_snapshots``,
@@ -32,17 +33,18 @@ which returns the options to build that engine with (it may raise
 from __future__ import annotations
 
 import abc
+import dataclasses
 import logging
 import math
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Iterable
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, Iterable
 
 from ..backends import GravityBackend, StageContext
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..model import ImpactSetup, Snapshot, SolverResult
+    from ..model import ImpactSetup, Material, Snapshot, SolverResult
 
 log = logging.getLogger("rubblebridge.verify")
 
@@ -85,7 +87,7 @@ class Record:
 
         d = {"problem": self.problem, "quantity": self.quantity, "value": num(self.value),
              "expected": num(self.expected), "rel_error": num(self.rel_error),
-             "tolerance": self.tolerance, "passed": self.passed}
+             "tolerance": self.tolerance, "passed": self.passed, "skipped": False}
         if self.note:
             d["note"] = self.note
         return d
@@ -93,16 +95,18 @@ class Record:
 
 @dataclass(frozen=True)
 class Skipped:
-    """A problem the engine cannot express (does not count as a failure)."""
+    """A problem the engine cannot express: neither passed nor failed (``passed`` is
+    None, JSON ``"skipped": true, "passed": null``); it never counts as a pass."""
 
     problem: str
     reason: str
 
-    passed: ClassVar[bool] = True
+    passed: ClassVar[None] = None
     skipped: ClassVar[bool] = True
+    quantity: ClassVar[str] = "-"
 
     def to_dict(self) -> dict[str, Any]:
-        return {"problem": self.problem, "skipped": True, "reason": self.reason, "passed": True}
+        return {"problem": self.problem, "skipped": True, "reason": self.reason, "passed": None}
 
 
 class Unsupported(Exception):
@@ -124,6 +128,26 @@ class Problem(abc.ABC):
     #: long runs (the test-suite marks these slow)
     slow: ClassVar[bool] = False
 
+    def __init__(self, *, modify: "Callable[[Material], Material] | dict | None" = None,
+                 options: dict | None = None):
+        """``modify`` changes the material the engine runs with (a dict of Material
+        fields or a function Material -> Material) while the analytic answer keeps the
+        table's material: the way to break the physics on purpose. ``options`` are
+        extra solver options (engine keys, e.g. ``gradient_correction``) merged over
+        the problem's overrides."""
+        self.modify = modify
+        self.extra_options = dict(options or {})
+        #: data for plots and tables (filled by ``evaluate``; see rubblebridge.verify.crossval)
+        self.artifacts: dict[str, Any] = {}
+
+    def physics(self, mat: "Material") -> "Material":
+        """The material the engine runs with: ``mat`` unless ``modify`` breaks it."""
+        if self.modify is None:
+            return mat
+        if callable(self.modify):
+            return self.modify(mat)
+        return dataclasses.replace(mat, name=f"{mat.name}-modified", **self.modify)
+
     @abc.abstractmethod
     def setup(self, engine: str) -> "tuple[ImpactSetup, dict, GravityBackend | None]":
         """(setup, solver option overrides, gravity backend or None) for ``engine``."""
@@ -135,13 +159,20 @@ class Problem(abc.ABC):
     def run(self, engine: str, workdir: Path) -> list[Record]:
         """Set up, run ``engine`` on it and evaluate (override for solver-free problems)."""
         setup, overrides, gravity = self.setup(engine)
-        solver = make_solver(engine, self.name, overrides)
+        snapshots, result = self.solve(engine, setup, overrides, gravity, workdir)
+        return self.evaluate(snapshots, result, setup)
+
+    def solve(self, engine: str, setup: "ImpactSetup", overrides: dict, gravity, workdir: Path):
+        """Run ``engine`` on ``setup`` with ``overrides`` (plus ``extra_options``):
+        (snapshots, SolverResult)."""
+        solver = make_solver(engine, self.name, {**overrides, **self.extra_options})
         snapshots: list = []
+        Path(workdir).mkdir(parents=True, exist_ok=True)
         ctx = StageContext(workdir=Path(workdir), seed=0, resume=False, progress=False,
                            log=logging.getLogger(f"rubblebridge.verify.{self.name}"),
                            snapshot_sink=snapshots.append)
         result = solver.run(setup, gravity, ctx)
-        return self.evaluate(snapshots, result, setup)
+        return snapshots, result
 
     def record(self, quantity: str, value: float, expected: float, tolerance: float,
                scale: float | None = None, note: str = "") -> Record:
@@ -159,7 +190,7 @@ def register(cls: type[Problem]) -> type[Problem]:
 
 
 def _load_problems() -> None:
-    from . import problems  # noqa: F401  (registers the built-in problems)
+    from . import porous, problems, strength  # noqa: F401  (register the built-in problems)
 
 
 def get_problem(problem: "Problem | str") -> Problem:
@@ -226,4 +257,13 @@ def run_suite(engine: str, problems: "Iterable[str] | None" = None,
 
 
 def all_passed(records: "Iterable[Record | Skipped]") -> bool:
-    return all(r.passed for r in records)
+    """True when no non-skipped record failed (skips neither pass nor fail)."""
+    return all(r.passed for r in records if not r.skipped)
+
+
+def counts(records: "Iterable[Record | Skipped]") -> tuple[int, int, int]:
+    """(passed, failed, skipped) records."""
+    rs = list(records)
+    n_skip = sum(1 for r in rs if r.skipped)
+    n_fail = sum(1 for r in rs if not r.skipped and not r.passed)
+    return len(rs) - n_skip - n_fail, n_fail, n_skip

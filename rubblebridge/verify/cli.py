@@ -1,7 +1,9 @@
 """``rubblebridge verify [--engine NAME] [--json] [--problem NAME ...] [--workdir DIR]``.
 
-Prints a table of records (or a JSON list with ``--json``); exit status 0 when
-every record passes (skipped problems do not fail), 1 otherwise.
+Prints a table of records (or a JSON list with ``--json``: a skip is
+``{"problem", "skipped": true, "passed": null, "reason"}``); the summary line
+counts passed, failed and skipped records. Exit status 0 when no non-skipped
+record failed, 1 otherwise; a skip is never counted as a pass.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import sys
 import time
 from typing import Sequence
 
-from .base import PROBLEMS, Record, Skipped, _load_problems, all_passed, run_suite
+from .base import PROBLEMS, Record, Skipped, _load_problems, all_passed, counts, run_suite
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -24,21 +26,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", default=None, help="keep each problem's working files here")
 
 
-def format_table(records: Sequence[Record | Skipped]) -> str:
-    head = f"{'problem':<20} {'quantity':<38} {'value':>13} {'expected':>13} {'rel_error':>10} {'tol':>8}  result"
+def format_table(records: Sequence[Record | Skipped], engine: str = "reference") -> str:
+    head = f"{'problem':<26} {'quantity':<38} {'value':>13} {'expected':>13} {'rel_error':>10} {'tol':>8}  result"
     lines = [head, "-" * len(head)]
     for r in records:
         if isinstance(r, Skipped):
-            lines.append(f"{r.problem:<20} {'-':<38} {'':>13} {'':>13} {'':>10} {'':>8}  SKIP: {r.reason}")
+            # every problem runs on the reference engine (tests/test_verify.py): a skip elsewhere
+            # is physics this engine cannot express, not a pass
+            also = " (the reference engine runs this problem)" if engine != "reference" else ""
+            lines.append(f"{r.problem:<26} {'-':<38} {'':>13} {'':>13} {'':>10} {'':>8}  SKIP{also}: {r.reason}")
             continue
         res = "pass" if r.passed else "FAIL"
         if r.note and not r.passed:
             res += f" ({r.note})"
-        lines.append(f"{r.problem:<20} {r.quantity:<38} {r.value:>13.6g} {r.expected:>13.6g} "
+        lines.append(f"{r.problem:<26} {r.quantity:<38} {r.value:>13.6g} {r.expected:>13.6g} "
                      f"{r.rel_error:>10.3g} {r.tolerance:>8.2g}  {res}")
-    n_fail = sum(1 for r in records if not r.passed)
-    n_skip = sum(1 for r in records if r.skipped)
-    lines.append(f"{len(records) - n_skip - n_fail} passed, {n_fail} failed, {n_skip} skipped")
+    n_pass, n_fail, n_skip = counts(records)
+    lines.append(f"{n_pass} passed, {n_fail} failed, {n_skip} skipped")
     return "\n".join(lines)
 
 
@@ -49,7 +53,7 @@ def main(args: argparse.Namespace) -> int:
         json.dump([r.to_dict() for r in records], sys.stdout, indent=1)
         sys.stdout.write("\n")
     else:
-        sys.stdout.write(format_table(records) + "\n")
+        sys.stdout.write(format_table(records, args.engine) + "\n")
         sys.stdout.write(f"engine {args.engine}: {time.perf_counter() - t0:.1f} s\n")
     return 0 if all_passed(records) else 1
 

@@ -43,12 +43,17 @@ def column(nx: int, dx: float, width: int = COLUMN_WIDTH) -> tuple[np.ndarray, n
 
 
 def make_setup(pos, dx, material: Material, *, velocity=None, h=None, energy=None, body_id=None,
-               fixed=None, periodic=(False, False, False), box=None) -> ImpactSetup:
+               fixed=None, periodic=(False, False, False), box=None, density=None,
+               damage=None) -> ImpactSetup:
+    """ImpactSetup of lattice sites ``pos`` (spacing dx, m) at ``density`` (default rho0;
+    particle mass density dx^3), one material, SI."""
     n = pos.shape[0]
     h = H_OVER_DX * dx if h is None else h
-    m = material.rho0 * dx**3
-    body = Body.from_arrays(pos, m, h, material.rho0, spacing=dx, velocity=velocity, energy=energy,
-                            body_id=np.zeros(n, np.int8) if body_id is None else body_id)
+    rho = material.rho0 if density is None else float(density)
+    m = rho * dx**3
+    body = Body.from_arrays(pos, m, h, rho, spacing=dx, velocity=velocity, energy=energy,
+                            body_id=np.zeros(n, np.int8) if body_id is None else body_id,
+                            damage=damage)
     bid = np.asarray(body.body_id)
     mt = float(m * np.sum(bid == 0))
     mp = float(m * np.sum(bid == 1))
@@ -130,21 +135,23 @@ class ElasticWaveProblem(Problem):
     nx, dx, amplitude, sigma_dx = 240, 1.0, 1.0, 8.0
     travel = 0.3  # fraction of the column length each pulse travels
     tol = 0.02
+    width, h_over_dx = COLUMN_WIDTH, H_OVER_DX
 
     def material(self) -> Material:
         return dataclasses.replace(OLIVINE, name="olivine-linear-elastic", eos="linear", strength="elastic")
 
     def setup(self, engine):
-        mat = self.material()
-        pos, layer = column(self.nx, self.dx)
+        mat = self.physics(self.material())
+        pos, layer = column(self.nx, self.dx, self.width)
+        self.layer = layer
         L = self.nx * self.dx
         self.x0 = 0.5 * L
         vel = np.zeros_like(pos)
         vel[:, 0] = self.amplitude * np.exp(-0.5 * ((pos[:, 0] - self.x0) / (self.sigma_dx * self.dx)) ** 2)
-        w = COLUMN_WIDTH * self.dx
+        w = self.width * self.dx
         s = make_setup(pos, self.dx, mat, velocity=vel, periodic=(True, True, True),
-                       box=((0.0, 0.0, 0.0), (L, w, w)))
-        self.c_expected = mat.longitudinal_wave_speed
+                       box=((0.0, 0.0, 0.0), (L, w, w)), h=self.h_over_dx * self.dx)
+        self.c_expected = self.material().longitudinal_wave_speed
         t_end = self.travel * L / self.c_expected
         return s, {"t_end": t_end, "n_snapshots": 12}, None
 
@@ -161,6 +168,13 @@ class ElasticWaveProblem(Problem):
                 continue
             ts.append(snap.time)
             xs.append(np.sum(wgt * d[right]) / wgt.sum())
+        self.artifacts = {"kind": "wave", "t_s": np.array(ts), "x_m": np.array(xs), "c_expected": self.c_expected,
+                          "profile_x_m": None}
+        if snapshots:
+            last = snapshots[-1]
+            self.artifacts.update(profile_x_m=layer_means(last.position[:, 0], self.layer, self.nx),
+                                  profile_v_m_s=layer_means(last.velocity[:, 0], self.layer, self.nx),
+                                  profile_t_s=last.time)
         if len(ts) < 3:
             return [self.record("wave_speed_m_s", np.nan, self.c_expected, self.tol, note="too few snapshots")]
         c = np.polyfit(ts, xs, 1)[0]
@@ -183,13 +197,13 @@ class PlanarShockProblem(Problem):
         return dataclasses.replace(OLIVINE, name="olivine-hydro", strength="hydro")
 
     def setup(self, engine):
-        mat = self.material()
+        mat = self.physics(self.material())
         pos, layer = column(self.nx, self.dx)
         self.layer = layer
         fixed = layer < self.n_piston
         vel = np.zeros_like(pos)
         vel[fixed, 0] = self.up
-        self.shock = hugoniot.shock_state(self.up, mat)
+        self.shock = hugoniot.shock_state(self.up, self.material())
         w = COLUMN_WIDTH * self.dx
         L = self.nx * self.dx
         box = ((-0.5 * L, 0.0, 0.0), (1.5 * L, w, w))
@@ -225,11 +239,16 @@ class PlanarShockProblem(Problem):
         sel = (self.layer >= lo) & (self.layer <= hi)
         if final.pressure is not None and sel.sum() > 0:
             p = float(np.mean(final.pressure[sel]))
-        else:
-            mat = setup.materials[0]
+        else:  # engine records no pressure: the table's EOS at its density and energy
+            mat = self.material()
             p = float(np.mean(eos.pressure(final.density[sel], final.energy[sel], mat))) if sel.sum() else np.nan
         rho = float(np.mean(final.density[sel])) if sel.sum() else np.nan
         s = self.shock
+        self.artifacts = {"kind": "shock", "up": self.up, "us": us, "p": p, "rho": rho,
+                          "us_expected": s.us, "p_expected": s.pressure, "rho_expected": s.density,
+                          "profile_x_m": layer_means(final.position[:, 0], self.layer, self.nx),
+                          "profile_v_m_s": layer_means(final.velocity[:, 0], self.layer, self.nx),
+                          "profile_t_s": final.time}
         return [self.record("shock_speed_m_s", us, s.us, self.tol_us),
                 self.record("pressure_Pa", p, s.pressure, self.tol_p),
                 self.record("density_kg_m3", rho, s.density, self.tol_rho)]
@@ -247,6 +266,17 @@ class PlanarShock2(PlanarShockProblem):
     name = "planar_shock_2kms"
     description = "piston at 2 km/s into olivine: Us = C1 + S1 up, p = rho0 Us up"
     up = 2000.0
+
+
+@register
+class PlanarShock5(PlanarShockProblem):
+    """Impact regime: 5 km/s (p = 167 GPa, rho/rho0 = 1.93). Same tolerances as the
+    weak shocks: the linear Us-up Hugoniot is the EOS's own reference curve."""
+
+    name = "planar_shock_5kms"
+    description = "piston at 5 km/s into olivine (impact regime, 167 GPa)"
+    up = 5000.0
+    slow = True
 
 
 # --------------------------------------------------------------------------- lithostatic sphere
@@ -278,7 +308,7 @@ class LithostaticSphereProblem(Problem):
     def setup(self, engine):
         import rubblebridge
 
-        mat = self.material()
+        mat = self.physics(self.material())
         pos = lattice_sphere(self.radius_dx * self.dx, self.dx)
         s = make_setup(pos, self.dx, mat)
         self.R = (3.0 * pos.shape[0] / (4.0 * np.pi)) ** (1.0 / 3.0) * self.dx
@@ -290,7 +320,7 @@ class LithostaticSphereProblem(Problem):
 
     def shell_pressures(self, snap: Snapshot, setup: ImpactSetup) -> tuple[np.ndarray, np.ndarray]:
         """(measured, analytic) mean pressure per shell of one snapshot, Pa."""
-        rho = setup.materials[0].rho0
+        rho = self.material().rho0
         m = np.asarray(setup.body.mass)
         x = snap.position - (m[:, None] * snap.position).sum(0) / m.sum()
         r = np.linalg.norm(x, axis=1)
@@ -308,6 +338,7 @@ class LithostaticSphereProblem(Problem):
         pairs = [self.shell_pressures(s, setup) for s in late]
         meas = np.mean([a for a, _ in pairs], axis=0)
         expd = np.mean([b for _, b in pairs], axis=0)
+        self.artifacts = {"kind": "shells", "shells": self.shells, "p": meas, "p_expected": expd}
         return [self.record(f"pressure_r/R_{a:.1f}-{b:.1f}_Pa", meas[k], expd[k], self.tol,
                             note=f"mean of {len(late)} snapshots")
                 for k, (a, b) in enumerate(self.shells)]
@@ -328,7 +359,7 @@ class ConservationProblem(Problem):
     tol_p, tol_e = 1e-10, 1e-2
 
     def setup(self, engine):
-        mat = OLIVINE
+        mat = self.physics(OLIVINE)
         xt = lattice_sphere(self.r_target_dx * self.dx, self.dx)
         zc = (self.r_target_dx + self.r_proj_dx + 1.0) * self.dx
         xp = lattice_sphere(self.r_proj_dx * self.dx, self.dx, (0.3 * self.dx, 0.0, zc))
@@ -350,7 +381,9 @@ class ConservationProblem(Problem):
         else:
             p = np.array([(m[:, None] * s.velocity).sum(0) for s in snapshots])
         if "e_tot_J" in ts:
-            e = np.asarray(ts["e_tot_J"]) - np.asarray(ts.get("e_ext_J", 0.0))
+            # e_fracture_J: energy an engine removes by breaking bonds (PERI), counted back in
+            e = (np.asarray(ts["e_tot_J"]) - np.asarray(ts.get("e_ext_J", 0.0))
+                 + np.asarray(ts.get("e_fracture_J", 0.0)))
         else:
             e = np.array([0.5 * np.sum(m * np.einsum("ik,ik->i", s.velocity, s.velocity)) + np.sum(m * s.energy)
                           for s in snapshots])
@@ -359,6 +392,8 @@ class ConservationProblem(Problem):
         de = float(np.abs(e - e[0]).max())
         ps = np.array([(m[:, None] * s.velocity).sum(0) for s in snapshots])
         dps = float(np.abs(ps - ps[0]).max())
+        self.artifacts = {"kind": "conservation", "t_s": np.asarray(ts.get("time_s", [])),
+                          "e_rel": (e - e[0]) / abs(e[0]), "e_fracture_counted": "e_fracture_J" in ts}
         return [self.record("momentum_change_rel", dp / scale, 0.0, self.tol_p, scale=1.0),
                 self.record("momentum_change_rel_snapshots", dps / scale, 0.0, self.tol_p, scale=1.0),
                 self.record("energy_change_rel", de / abs(e[0]), 0.0, self.tol_e, scale=1.0)]
@@ -369,41 +404,143 @@ class ConservationProblem(Problem):
 
 @register
 class GravityCouplingProblem(Problem):
-    """The self-gravity acceleration an engine records in its snapshots equals the
-    ``direct`` gravity backend's compute() on the same positions (times the ramp)."""
+    """The self-gravity force the engine *applied* equals an independent direct sum.
+
+    A cloud of isolated particles (separation 4 dx, kernel support 2 h = 2 dx and a
+    PERI horizon of 3 dx do not reach a neighbour, so no other force acts) starts at
+    rest under full-strength gravity (no ramp). The applied acceleration is read from
+    the motion, (v(t) - v(0)) / t from the engine's snapshots, and compared with the
+    ``direct`` backend's compute() at the initial positions. Over the run (a few time
+    steps) the particles move ~1e-18 of their separation, so the acceleration is
+    constant to that order; float64 round-off of the velocity sums is ~1e-13: the
+    tolerance 1e-9 leaves room for an engine's time bookkeeping and nothing else (a
+    force applied on a fraction of the steps, a stale or mis-scaled force, or one not
+    applied at all fails). The acceleration an engine reports in
+    ``Snapshot.gravity_acceleration`` is compared as well when present (same tolerance);
+    it must be what the engine applied (for LAMMPS: f/m of the fix external force read
+    back from LAMMPS, not the callback's own array).
+    """
 
     name = "gravity_coupling"
-    description = "accelerations seen by the solver equal the gravity backend's"
-    radius_dx, dx = 4.0, 10.0
-    tol = 1e-12
+    description = "force the engine applied (from the motion) equals a direct sum"
+    radius_sep, separation, dx = 4.0, 10.0, 2.5
+    tol = 1e-9
 
     def setup(self, engine):
         import rubblebridge
 
-        pos = lattice_sphere(self.radius_dx * self.dx, self.dx)
-        rng = np.random.default_rng(5)
-        vel = rng.normal(0.0, 0.01, pos.shape)
-        s = make_setup(pos, self.dx, OLIVINE, velocity=vel, h=self.dx)
-        t_end = 20 * 0.3 * self.dx / OLIVINE.longitudinal_wave_speed
-        self.gravity = rubblebridge.backend("gravity", "direct", softening=(0.1 * self.dx) ** 2,
-                                            t_ramp=0.25 * t_end)
-        return s, {"t_end": t_end, "n_snapshots": 4}, self.gravity
+        pos = lattice_sphere(self.radius_sep * self.separation, self.separation)
+        s = make_setup(pos, self.dx, self.physics(OLIVINE), h=self.dx)
+        t_end = 8 * 0.3 * self.dx / OLIVINE.longitudinal_wave_speed
+        self.gravity = rubblebridge.backend("gravity", "direct", softening=(0.1 * self.dx) ** 2, t_ramp=0.0)
+        return s, {"t_end": t_end, "n_snapshots": 2}, self.gravity
 
     def evaluate(self, snapshots, result, setup):
         m = np.asarray(setup.body.mass)
+        s0 = snapshots[0]
+        ref, _ = self.gravity.compute(np.asarray(setup.body.position), m)
+        scale = float(np.abs(ref).max())
         worst, n = 0.0, 0
-        for snap in snapshots:
-            if snap.gravity_acceleration is None:
+        for snap in snapshots[1:]:
+            if snap.time <= 0:
                 continue
-            acc, _ = self.gravity.compute(snap.position, m)
-            ref = acc * self.gravity.ramp(snap.time)
-            scale = float(np.abs(ref).max())
-            if scale == 0.0:
-                continue
-            worst = max(worst, float(np.abs(snap.gravity_acceleration - ref).max()) / scale)
+            acc = (snap.velocity - s0.velocity) / (snap.time - s0.time)
+            worst = max(worst, float(np.abs(acc - ref).max()) / scale)
             n += 1
-        if n == 0:
-            return [self.record("acceleration_rel_error", np.nan, 0.0, self.tol, scale=1.0,
-                                note="no snapshot with gravity_acceleration after the ramp start")]
-        return [self.record("acceleration_rel_error", worst, 0.0, self.tol, scale=1.0,
-                            note=f"{n} snapshots compared")]
+        out = [self.record("applied_acceleration_rel_error", worst if n else np.nan, 0.0, self.tol, scale=1.0,
+                           note=f"{n} snapshots, a = dv/dt")]
+        rep = [s for s in snapshots if s.gravity_acceleration is not None]
+        if rep:
+            w = max(float(np.abs(s.gravity_acceleration - self.gravity.compute(s.position, m)[0]).max()) / scale
+                    for s in rep)
+            out.append(self.record("reported_acceleration_rel_error", w, 0.0, self.tol, scale=1.0,
+                                   note=f"{len(rep)} snapshots"))
+        self.artifacts = {"kind": "gravity", "a_ref": np.linalg.norm(ref, axis=1),
+                          "a_meas": np.linalg.norm((snapshots[-1].velocity - s0.velocity)
+                                                   / max(snapshots[-1].time - s0.time, 1e-300), axis=1)}
+        return out
+
+
+# --------------------------------------------------------------------------- Grueneisen release
+
+
+def isentrope_release_velocity(rho: float, e: float, mat: Material, n: int = 4000) -> float:
+    """Free-surface velocity (m/s) of a uniform state (rho kg/m^3, e J/kg) at rest released
+    to p = 0 through a simple wave (Riemann invariant): u_fs = int c / rho' drho' from the
+    zero-pressure density to rho, along the isentrope de/drho = p/rho^2 of ``mat`` (RK4)."""
+    r, ee, u = float(rho), float(e), 0.0
+    p = float(eos.pressure(r, ee, mat))
+    if p <= 0:
+        return 0.0
+    dr = -r * 0.3 / n
+
+    def f(rr, e_):
+        pp = float(eos.pressure(rr, e_, mat))
+        return pp / rr**2, float(eos.sound_speed(rr, e_, mat)) / rr
+
+    for _ in range(n):
+        k1 = f(r, ee)
+        k2 = f(r + 0.5 * dr, ee + 0.5 * dr * k1[0])
+        k3 = f(r + 0.5 * dr, ee + 0.5 * dr * k2[0])
+        k4 = f(r + dr, ee + dr * k3[0])
+        de = dr * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]) / 6
+        du = -dr * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]) / 6
+        p_next = float(eos.pressure(r + dr, ee + de, mat))
+        if p_next <= 0:  # the last partial step, linearly to p = 0
+            frac = p / (p - p_next)
+            return u + frac * du
+        r, ee, u, p = r + dr, ee + de, u + du, p_next
+    return u
+
+
+@register
+class GrueneisenReleaseProblem(Problem):
+    """Off the principal Hugoniot: a column (free ends in x, periodic in y and z) of
+    olivine (Mie-Grueneisen, no strength) at rest at uniform mu = 0.1 and e = e_H + 1.5
+    MJ/kg releases from both free surfaces. Until the rarefactions meet, the centre
+    plane stays at p0 = p_H + Gamma rho (e - e_H) (= 18.5 GPa; the Gamma term is 5.3
+    GPa, 29 %), so the momentum of the right half grows as dP/dt = p0 A exactly (A the
+    cross-section). Gamma = 0 gives 13.2 GPa, the flipped sign 7.9 GPa: both fail.
+    Tolerance 2 %: the lattice gradient error at h = 1.3 dx is 0.65 %, and the fit to
+    the snapshots is exact for a constant force."""
+
+    name = "grueneisen_release"
+    description = "uniform state off the Hugoniot (e > e_H) releases: p0 = p_H + Gamma rho (e - e_H)"
+    nx, dx, mu, de = 60, 1.0, 0.1, 1.5e6
+    tol = 0.02
+
+    def material(self) -> Material:
+        return dataclasses.replace(OLIVINE, name="olivine-hydro", strength="hydro")
+
+    def state(self) -> tuple[float, float, float]:
+        """(rho, e, p0) of the initial state with the table material."""
+        mat = self.material()
+        rho = mat.rho0 * (1.0 + self.mu)
+        e = float(eos.hugoniot_energy(self.mu, mat)) + self.de
+        return rho, e, float(eos.pressure(rho, e, mat))
+
+    def setup(self, engine):
+        rho, e, p0 = self.state()
+        mat = self.physics(self.material())
+        pos, layer = column(self.nx, self.dx)
+        self.layer = layer
+        L, w = self.nx * self.dx, COLUMN_WIDTH * self.dx
+        s = make_setup(pos, self.dx, mat, density=rho, energy=np.full(len(pos), e),
+                       periodic=(False, True, True), box=((-L, 0.0, 0.0), (2 * L, w, w)))
+        c = float(eos.sound_speed(rho, e, self.material()))
+        # the rarefaction heads (smeared over ~2 h) must not reach the centre
+        t_end = 0.8 * (0.5 * L - 3.0 * H_OVER_DX * self.dx) / c
+        return s, {"t_end": t_end, "n_snapshots": 10}, None
+
+    def evaluate(self, snapshots, result, setup):
+        rho, e, p0 = self.state()
+        m = np.asarray(setup.body.mass)
+        right = self.layer >= self.nx // 2
+        area = (COLUMN_WIDTH * self.dx) ** 2
+        ts = np.array([s.time for s in snapshots])
+        P = np.array([float(np.sum(m[right] * s.velocity[right, 0])) for s in snapshots])
+        ok = ts > 0
+        slope = np.polyfit(ts[ok], P[ok], 1)[0] if ok.sum() >= 2 else np.nan
+        self.artifacts = {"kind": "release", "t_s": ts, "P": P, "p0_expected": p0, "area": area}
+        return [self.record("centre_pressure_from_momentum_Pa", slope / area, p0, self.tol,
+                            note=f"p_H = {float(eos.hugoniot_pressure(self.mu, self.material())):.4g} Pa")]
