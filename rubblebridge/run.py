@@ -14,6 +14,7 @@ from ``numpy.random.default_rng([seed, k])``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -95,6 +96,7 @@ class Run:
         self.archive = Archive(config.archive_path(output))
         self.progress = progress
         self._cache: dict[str, Any] = {}
+        self._wall_before: dict[str, float] = {}  # wall time of a stage's interrupted part (s)
 
     # -- construction ----------------------------------------------------------
     @classmethod
@@ -194,7 +196,12 @@ class Run:
         """None when the archive holds ``stage`` up to date; else (resume, start time)
         after marking the stage as started."""
         want = self.config.stage_hash(stage)
-        done, have = self.archive.stage_status(stage)
+        problem = self.archive.stage_problem(stage)
+        if problem is not None:  # damaged: never "up to date"; recompute it and every later stage
+            log.warning("stage %s: the archive's copy is damaged (%s); recomputing it and every later stage",
+                        stage, problem)
+            self.archive.invalidate_from(stage)
+        done, have = self.archive.stage_status(stage, check=False)
         if done and have == want:
             log.info("stage %s: up to date in %s", stage, self.archive.path)
             return None
@@ -210,8 +217,12 @@ class Run:
         return resume, time.perf_counter()
 
     def _finish(self, stage: str, out: Any, summary: Mapping[str, Any], t0: float) -> None:
-        summary = {**summary, "wall_time_s": time.perf_counter() - t0}
+        # wall_time_s counts the whole stage: an interrupted part carried in the archive (impact) is added
+        summary = {**summary, "wall_time_s": self._wall_before.pop(stage, 0.0) + time.perf_counter() - t0}
         self.archive.write_stage(stage, out, summary, self.config.stage_hash(stage))
+        shutil.rmtree(self.workdir / stage, ignore_errors=True)  # its checkpoints are no longer needed
+        with contextlib.suppress(OSError):
+            self.workdir.rmdir()  # only when empty
         self._cache[stage] = out
         self._hook(stage, summary)
         log.info("stage %s: done in %.1f s", stage, summary["wall_time_s"])
@@ -344,22 +355,35 @@ class Run:
         solver = self._backend("solver")
         gravity = self._backend("gravity")
         last: Snapshot | None = None
+        carried: dict[str, Any] = {}
         if resume and self.archive.n_snapshots() > 0:
-            last = self.archive.snapshot(-1)
+            try:
+                last = self.archive.snapshot(-1)
+                carried = self.archive.snapshot_carry(-1)
+            except ArchiveError as e:  # a damaged last snapshot: start the stage over
+                log.warning("impact: cannot resume (%s); starting the impact stage over", e)
+                last, resume = None, False
+        if last is not None:
             log.info("impact: resuming from snapshot at t = %.4g s (step %d)", last.time, last.step)
+            self._wall_before["impact"] = float(carried.get("wall_time_s", 0.0))
         elif rank == 0:
             self.archive.write_stage("impact", setup, impact_summary(setup), self.config.stage_hash("impact"),
                                      complete=False)
         started = {"done": last is not None}
+        t_part = time.perf_counter()
+        wall_before = self._wall_before.get("impact", 0.0)
 
         def sink(snap: Snapshot) -> None:
             if rank != 0:
                 return
+            # stored with the snapshot, so that a resumed stage counts the time of the killed part
+            carry = {"wall_time_s": wall_before + time.perf_counter() - t_part}
             if not started["done"]:
-                self.archive.start_trajectory(setup.body, snap, box=setup.box, periodic=setup.periodic)
+                self.archive.start_trajectory(setup.body, snap, box=setup.box, periodic=setup.periodic,
+                                              carry=carry)
                 started["done"] = True
             else:
-                self.archive.append_snapshot(snap)
+                self.archive.append_snapshot(snap, carry=carry)
 
         ctx = self._ctx("impact", resume and last is not None, snapshot_sink=sink, last_snapshot=last)
         result = solver.run(setup, gravity, ctx)
