@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import reprlib
 
 #: longest message an InputError keeps (the middle of a longer one is cut)
@@ -17,7 +18,7 @@ def show(value: object, limit: int = VALUE_LIMIT) -> str:
     Safe for any run-file value: a huge integer becomes ``<integer of N digits>``
     (``repr`` refuses more than 4300 digits), deep nesting and long strings are cut."""
     if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 200:
-        digits = int(value.bit_length() * 0.30103) + 1
+        digits = int(math.log10(abs(value))) + 1
         return f"{'-' if value < 0 else ''}<integer of ~{digits} digits>"
     r = reprlib.Repr()
     r.maxlevel, r.maxstring, r.maxother, r.maxlist, r.maxtuple, r.maxdict = 2, limit, limit, 6, 6, 4

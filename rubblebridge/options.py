@@ -32,17 +32,19 @@ _MISSING = dataclasses.MISSING
 INT_MIN, INT_MAX = -(2**63), 2**63 - 1
 #: speed of light, m/s
 C_LIGHT = 299_792_458.0
-#: physical plausibility by unit: |value| must stay below the limit (checked for every option
-#: with that ``unit``, on top of its own range); a rubble pile is far smaller than 1e8 m
-UNIT_LIMITS: dict[str, tuple[float, str]] = {
-    "m/s": (C_LIGHT, "the speed of light c = 299792458 m/s"),
-    "m": (1e8, "1e8 m (100 000 km, beyond any small body)"),
-    "m^2": (1e16, "1e16 m^2"),
-    "m^3": (1e24, "1e24 m^3"),
-    "kg": (1e25, "1e25 kg (above the Earth's mass)"),
-    "kg/m^3": (1e5, "1e5 kg/m^3 (above any solid)"),
-    "s": (3.2e9, "3.2e9 s (100 years)"),
-    "Pa": (1e15, "1e15 Pa"),
+#: physical plausibility by unit: (low, high, text): a non-zero |value| must lie in [low, high)
+#: (checked for every option with that ``unit``, on top of its own range); a rubble pile is far
+#: larger than a micrometre and far smaller than 1e8 m
+UNIT_LIMITS: dict[str, tuple[float, float, str]] = {
+    "m/s": (0.0, C_LIGHT, "below the speed of light c = 299792458 m/s"),
+    "m": (1e-6, 1e8, "between 1e-6 m and 1e8 m (100 000 km, beyond any small body)"),
+    "m^2": (0.0, 1e16, "below 1e16 m^2"),
+    "m^3": (1e-18, 1e24, "between 1e-18 m^3 and 1e24 m^3"),
+    "kg": (0.0, 1e25, "below 1e25 kg (above the Earth's mass)"),
+    "kg/m^3": (1e-2, 1e5, "between 0.01 and 1e5 kg/m^3 (above any solid)"),
+    "s": (0.0, 3.2e9, "below 3.2e9 s (100 years)"),
+    "t_ff": (0.0, 1e5, "below 1e5 free-fall times"),
+    "Pa": (0.0, 1e15, "below 1e15 Pa"),
 }
 
 
@@ -171,10 +173,11 @@ def _check_bounds(value: Any, meta: Mapping[str, Any], key: str) -> None:
                or (meta.get("le") is not None and not v <= meta["le"]))
         if bad:
             raise InputError(f"{key} = {show(value)}: must be {_range_text(meta)}")
-        if limit is not None and not abs(v) < limit[0]:
+        if limit is not None and v != 0 and not limit[0] <= abs(v) < limit[1]:
             text = _range_text(meta)
+            zero_ok = limit[0] > 0 and meta.get("gt") is None
             raise InputError(f"{key} = {show(value)}: must be {text + ' and ' if text else ''}"
-                             f"below {limit[1]} in magnitude")
+                             f"{'0 or ' if zero_ok else ''}{limit[2]} in magnitude")
 
 
 @dataclass(frozen=True)

@@ -183,7 +183,9 @@ def check_values(data: Any, where: str = "") -> None:
         value, key, depth = stack.pop()
         name = key or "run file"
         if depth > MAX_DEPTH:
-            raise InputError(f"{_key_text(key)}: nested deeper than {MAX_DEPTH} tables/lists")
+            head = ".".join(re.split(r"(?=\[)|\.", key)[:2])
+            raise InputError(f"{_key_text(head)}: nested deeper than {MAX_DEPTH} tables/lists "
+                             f"(at {show(key, 60)})")
         if isinstance(value, Mapping):
             for k, v in value.items():
                 if len(k) > 100:
@@ -229,9 +231,41 @@ def _site_volume(fill: Any) -> float | None:
     return dx**3 / math.sqrt(2.0) if getattr(fill, "lattice", "cubic") == "hcp" else dx**3
 
 
+def _shape_volume(shape: Any) -> tuple[float, str] | None:
+    """(volume m^3, the key that sets it) of a shape table, without reading a mesh."""
+    if shape is None:
+        return None
+    if shape.scale_to_volume is not None:
+        return shape.scale_to_volume, f"shape.scale_to_volume = {shape.scale_to_volume:g} m^3"
+    if shape.scale_to_radius is not None:
+        return 4.0 / 3.0 * math.pi * shape.scale_to_radius**3, f"shape.scale_to_radius = {shape.scale_to_radius:g} m"
+    if shape.kind == "sphere" and shape.radius is not None:
+        return 4.0 / 3.0 * math.pi * shape.radius**3, f"shape.radius = {shape.radius:g} m"
+    if shape.kind == "ellipsoid" and shape.semi_axes is not None:
+        return (4.0 / 3.0 * math.pi * math.prod(shape.semi_axes),
+                f"shape.semi_axes = {[float(f'{a:.4g}') for a in shape.semi_axes]} m")
+    return None
+
+
+def particle_estimate(options: Mapping[str, Any], shape_volume: float | None = None) -> tuple[float, float] | None:
+    """(target, projectile) particle counts expected from the shape volume (or ``shape_volume``,
+    m^3), the bulk porosity and the lattice site volume; None when unknown."""
+    v_site = _site_volume(options.get("fill"))
+    if v_site is None:
+        return None
+    vol = shape_volume if shape_volume is not None else (_shape_volume(options.get("shape")) or (None,))[0]
+    porosity = getattr(options["fill"], "bulk_porosity", 0.0)
+    porosity = porosity if isinstance(porosity, float) and 0.0 <= porosity < 1.0 else 0.0
+    imp = options.get("impact")
+    n_t = vol * (1.0 - porosity) / v_site if vol is not None else 0.0
+    n_p = 4.0 / 3.0 * math.pi * imp.radius**3 / v_site if imp is not None else 0.0
+    return n_t, n_p
+
+
 def _check_sizes(options: Mapping[str, Any], material: Material, shape_volume: float | None = None) -> None:
     """Plausibility of sizes and counts: particles from volume / dx^3 within memory,
-    pebble and sample counts, the material's sound speed below c."""
+    pebble and sample counts, a projectile of at least one lattice spacing, the material's
+    sound speed below c. ``shape_volume``: the volume of a mesh shape once read (m^3)."""
     from .options import C_LIGHT
 
     c = material.longitudinal_wave_speed
@@ -244,31 +278,25 @@ def _check_sizes(options: Mapping[str, Any], material: Material, shape_volume: f
     ex = options.get("excise")
     if ex is not None:
         _check_count(f"excise.n_estimate = {ex.n_estimate}", ex.n_estimate, "sample points", BYTES_PER_SAMPLE)
-    fill = options.get("fill")
-    v_site = _site_volume(fill)
-    if v_site is None:
+    counts = particle_estimate(options, shape_volume)
+    if counts is None:
         return
+    fill, imp = options["fill"], options.get("impact")
+    n_t, n_p = counts
     shape = options.get("shape")
-    if shape_volume is None and shape is not None:
-        if shape.scale_to_volume is not None:
-            shape_volume = shape.scale_to_volume
-        elif shape.scale_to_radius is not None:
-            shape_volume = 4.0 / 3.0 * math.pi * shape.scale_to_radius**3
-        elif shape.kind == "sphere" and shape.radius is not None:
-            shape_volume = 4.0 / 3.0 * math.pi * shape.radius**3
-        elif shape.kind == "ellipsoid" and shape.semi_axes is not None:
-            shape_volume = 4.0 / 3.0 * math.pi * math.prod(shape.semi_axes)
-    porosity = getattr(fill, "bulk_porosity", 0.0)
-    porosity = porosity if isinstance(porosity, float) and 0.0 <= porosity < 1.0 else 0.0
     if shape_volume is not None:
-        n = shape_volume * (1.0 - porosity) / v_site
-        _check_count(f"fill.dx = {fill.dx:g} m", n, "target particles (shape volume x (1 - porosity) / dx^3)",
-                     BYTES_PER_PARTICLE)
-    imp = options.get("impact")
+        source = f"shape.path volume {shape_volume:.4g} m^3"
+    else:
+        source = (_shape_volume(shape) or (0, ""))[1]
+    if n_t and source:
+        _check_count(f"fill.dx = {fill.dx:g} m with {source}", n_t + n_p,
+                     "particles (shape volume x (1 - bulk_porosity) / dx^3 + projectile)", BYTES_PER_PARTICLE)
     if imp is not None:
-        n_imp = 4.0 / 3.0 * math.pi * imp.radius**3 / v_site
-        _check_count(f"impact.radius = {imp.radius:g} m", n_imp,
-                     f"projectile particles at fill.dx = {fill.dx:g} m", BYTES_PER_PARTICLE)
+        _check_count(f"impact.radius = {imp.radius:g} m with fill.dx = {fill.dx:g} m", n_p,
+                     "projectile particles", BYTES_PER_PARTICLE)
+        if imp.radius < fill.dx:
+            raise InputError(f"impact.radius = {imp.radius:g} m: must be >= the lattice spacing fill.dx = "
+                             f"{fill.dx:g} m (a projectile of at least a few particles)")
 
 
 def _check_mesh_path(shape: Any, base_dir: Path) -> None:
@@ -531,7 +559,7 @@ def check(cfg: RunConfig, *, campaign: bool = False) -> tuple[str, ...]:
     (the mesh file is read, edits applied) with its particle count, the archive path, the
     analysis gravity backend and (``campaign``) the ``[campaign]`` table. Returns cfg.stages."""
     opts = cfg.options
-    check_archive_path(cfg.archive_path(), "output.path" if opts["output"].path else "name")
+    check_archive_path(opts["output"].path or cfg.archive_path(), "output.path" if opts["output"].path else "name")
     if "analysis" in opts:
         name = opts["analysis"].gravity_backend
         if name != "none":
@@ -543,15 +571,60 @@ def check(cfg: RunConfig, *, campaign: bool = False) -> tuple[str, ...]:
                 raise InputError(f"analysis.gravity_backend = {show(name)}: must be an installed gravity "
                                  f"backend or 'none'; installed: {', '.join(avail) or '(none)'}")
     shape_opts = opts.get("shape")
-    if shape_opts is not None and shape_opts.kind == "mesh" and "excise" in cfg.stages:
-        shape = _load_shape(shape_opts, cfg.base_dir)
-        _check_sizes(opts, cfg.material, shape_volume=shape.volume)
+    volume = None
+    if shape_opts is not None and (shape_opts.kind == "mesh" or shape_opts.edits) and "excise" in cfg.stages:
+        volume = float(_load_shape(shape_opts, cfg.base_dir).volume)
+        _check_sizes(opts, cfg.material, shape_volume=volume)
+    _check_backends(cfg)
+    _check_disk(cfg, volume)
     if campaign and "campaign" in cfg.tables:
         from .analysis.campaign import Campaign
 
         data = {**cfg.tables, "seed": cfg.seed, "name": cfg.name}
         Campaign.from_dict(data, base_dir=cfg.base_dir, default_name=cfg.name)
     return cfg.stages
+
+
+#: archive bytes per particle and snapshot (positions, velocities, damage, strain, ... as float64)
+BYTES_PER_SNAPSHOT_PARTICLE = 128
+
+
+def _check_disk(cfg: RunConfig, shape_volume: float | None) -> None:
+    """The trajectory, (n_snapshots + 1) x particles, must fit on the archive's disk."""
+    solver = cfg.options.get("solver")
+    n_snap = getattr(solver, "n_snapshots", None)
+    counts = particle_estimate(cfg.options, shape_volume)
+    if not isinstance(n_snap, int) or counts is None or "impact" not in cfg.stages:
+        return
+    need = (n_snap + 1) * sum(counts) * BYTES_PER_SNAPSHOT_PARTICLE
+    import shutil
+
+    where = next((q for q in Path(cfg.archive_path()).absolute().parents if q.is_dir()), None)
+    try:
+        free = shutil.disk_usage(where).free if where is not None else 0
+    except OSError:
+        return
+    if free and need > free:
+        raise InputError(f"solver.n_snapshots = {n_snap}: the trajectory of ~{sum(counts):.3g} particles needs "
+                         f"~{need / 2**30:.3g} GiB, more than the {free / 2**30:.3g} GiB free at {show(str(where))}")
+
+
+def _check_backends(cfg: RunConfig) -> None:
+    """Each backend of a stage that can run accepts its options (its constructor's own checks)."""
+    from .plugins import get_registry
+
+    stage_of = {"aggregate": "aggregate", "fill": "fill", "solver": "impact", "gravity": "impact"}
+    for section, (role, _) in BACKEND_SECTIONS.items():
+        name = cfg.backends.get(section)
+        if name is None or section not in cfg.options or stage_of.get(section, section) not in cfg.stages:
+            continue
+        try:
+            get_registry().get(role, name, where=section)(cfg.options[section])
+        except InputError as e:
+            msg = str(e)
+            if msg.startswith(f"{role}."):   # "filler.profile = ..." -> "fill.profile = ..."
+                msg = section + msg[len(role):]
+            raise InputError(msg if re.match(rf"{section}\b", msg) else f"{section}: {msg}") from None
 
 
 def check_archive_path(path: str | Path, key: str = "output.path") -> None:
