@@ -3,8 +3,8 @@
 Convention: ``N(>=m) ~ m**slope``, so ``slope`` is negative for the usual
 falling distribution (e.g. -0.8). The largest remnant is excluded.
 
-Primary estimate: maximum likelihood for a power law truncated to the fit
-range [m_lo, m_hi] (pdf ~ m**(slope-1)), uncertainty from the Fisher
+Primary estimate: maximum likelihood for a power law (pdf ~ m**(slope-1)) on
+[m_lo, inf), or truncated to [m_lo, m_hi] when an upper bound is given; uncertainty from the Fisher
 information (1 sigma, the *statistical* error); fragments made of equal-mass
 particles get a continuity correction (see :func:`fit_slope`). Two least-squares
 estimators on the data's N(>=m) over the same range are reported too: a straight
@@ -61,7 +61,7 @@ def cumulative(masses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _negloglike(b: float, lnx_sum: float, n: int, a: float, c: float) -> float:
-    # pdf p(m) = b m^-(b+1) / (a^-b - c^-b) on [a, c] (b > 0 is -slope)
+    # pdf p(m) = b m^-(b+1) / (a^-b - c^-b) on [a, c] (b > 0 is -slope; c may be inf)
     if c > a:
         norm = math.log(a ** -b - c ** -b) if b > 1e-12 else math.log(math.log(c / a))
     else:
@@ -98,7 +98,7 @@ def fit_slope(masses: np.ndarray, *, m_lo: float, m_hi: float | None = None, min
     (k_hi + 1/2) particles, which removes the bias of a continuous fit to counts of a few
     particles (-1.03 instead of -0.80 for a synthetic N(>=k) ~ k^-0.8 from k = 2 without it).
     Fewer than ``min_fragments`` in the range gives NaN and the reason, not an error.
-    The upper truncation is ``m_hi`` when given, else the largest fragment in the range.
+    The power law is truncated above at ``m_hi`` when given, else not at all.
     """
     m = np.asarray(masses, float)
     explicit_hi = m_hi is not None
@@ -116,10 +116,13 @@ def fit_slope(masses: np.ndarray, *, m_lo: float, m_hi: float | None = None, min
     if np.unique(sel).size < 2:
         return SlopeFit(nan, nan, nan, float(m_lo), float(m_hi), n,
                         "all fragments in the fit range have the same mass", n_above=n_above, quantum_kg=qk)
-    a, c = float(m_lo), float(m_hi) if explicit_hi else float(sel.max())
+    # upper end: m_hi when given, else untruncated (truncating at the largest fragment makes the
+    # model vanish there, leaving that fragment (N = 1) many Poisson errors above it)
+    a, c = float(m_lo), float(m_hi) if explicit_hi else math.inf
     if math.isfinite(qk):
         a = (math.ceil(m_lo / qk - 1e-9) - 0.5) * qk
-        c = (math.floor(c / qk + 1e-9) + 0.5) * qk
+        if math.isfinite(c):
+            c = (math.floor(c / qk + 1e-9) + 0.5) * qk
     lnx_sum = float(np.log(sel).sum())
     res = minimize_scalar(_negloglike, bounds=(1e-4, 20.0), args=(lnx_sum, n, a, c), method="bounded",
                           options={"xatol": 1e-8})
@@ -134,7 +137,7 @@ def fit_slope(masses: np.ndarray, *, m_lo: float, m_hi: float | None = None, min
     shift = 0.5 * qk if math.isfinite(qk) else 0.0
     lnN = np.log(N + n_above)
 
-    def sq(bb: float) -> float:
+    def sq(bb: float) -> float:  # least squares of the model's log N(>=m) on the data's
         mod = n_above + n * _survival(bb, ms - shift, a, c)
         return float(np.sum((np.log(np.maximum(mod, 1e-300)) - lnN) ** 2))
 

@@ -115,7 +115,7 @@ def plot_fragment_cdf(result, outdir: Path) -> list[Path]:
         ax.set_yscale("log")
     if math.isfinite(s.slope):
         lo = s.a_kg + (0.5 * s.quantum_kg if math.isfinite(s.quantum_kg) else 0.0)
-        hi = s.c_kg - (0.5 * s.quantum_kg if math.isfinite(s.quantum_kg) else 0.0)
+        hi = min(s.c_kg - (0.5 * s.quantum_kg if math.isfinite(s.quantum_kg) else 0.0), s.m_hi_kg)
         mm = np.geomspace(max(lo, s.m_lo_kg), hi, 200)
         ax.plot(mm, model_n_ge(s, mm), "-", color="C1",
                 label=f"fitted model: slope {s.slope:.3f} ± {s.slope_err:.3f} (stat.), "
@@ -272,13 +272,15 @@ def plot_mlr_vs_q(q_J_per_kg: Sequence[float], m_lr_fraction: Sequence[float], q
     ax.set_xlabel("Q (erg/g)")
     ax.set_ylabel("M_lr / M_target")
     ax.set_ylim(0, 1.05)
-    ax.set_title("Q*_D (no re-accumulation: strictly Q*_S)" if qs.crossings else
+    kind = getattr(qs, "kind", "Q*_S")
+    ax.set_title(("Q*_D (after re-accumulation)" if kind == "Q*_D" else "Q*_D (no re-accumulation: strictly Q*_S)")
+                 if qs.crossings else
                  "no crossing: " + qs.reason[:60], fontsize=9)
     ax.legend(fontsize=8)
     cols = {"q_J_per_kg": q[order], "q_erg_per_g": q[order] * 1e4, "m_lr_fraction": f[order]}
     if labels is not None:
         cols = {"member": np.asarray(labels, object)[order], **cols}
-    header = [QSTAR_NOTE]
+    header = [getattr(qs, "note", QSTAR_NOTE)]
     for c in qs.crossings:
         header.append(f"crossing: Q* = {c.q_J_per_kg!r} J/kg ({c.q_erg_per_g:.6g} erg/g), bracket "
                       f"[{c.q_lo_J_per_kg!r}, {c.q_hi_J_per_kg!r}] J/kg")
