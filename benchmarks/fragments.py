@@ -4,12 +4,13 @@ Body: a 100^3 simple-cubic lattice (dx = h = 1 m) with a fully damaged
 hemispherical crater and a fully damaged plane, so it breaks into pieces.
 Timed: ``find_fragments`` (cKDTree pairs + csgraph components) plus
 ``fragment_table``, on the exact lattice and on a lattice jittered by
-sigma = 0.03 dx (a final-state-like disorder), at link length 1.0 h and 1.5 h.
+sigma = 0.03 dx (a final-state-like disorder), at the default link length
+1.2 dx and at 1.5 dx.
 
 Peer, measured in the same run: ``scipy.ndimage.label`` (6-connectivity) on
-the occupancy grid, the exact answer for the unjittered lattice at 1.0 h (a
-grid method a particle code cannot use in general). The fragment counts must
-agree there; the ratio ours / peer is printed.
+the occupancy grid, the exact answer for the unjittered lattice at any link
+length in [1, sqrt 2) dx (a grid method a particle code cannot use in general).
+The fragment sizes must agree there; the ratio ours / peer is printed.
 
     python benchmarks/fragments.py [--n-side 100]
 """
@@ -70,19 +71,19 @@ def main() -> None:
         tab = fragment_table(lab, x, zeros3, m, np.full(N, -1), np.zeros(N, np.int8), damage)
         return lab, tab
 
-    t0, (lab0, tab0) = timed(lambda: ours(x0, 1.0), a.repeat)
+    t0, (lab0, tab0) = timed(lambda: ours(x0, 1.2), a.repeat)
     assert tab0.n == n_peer, (tab0.n, n_peer)
     sizes_peer = np.sort(np.bincount(peer_lab[peer_lab > 0])[1:])[::-1]
     assert np.array_equal(tab0.n_particles, sizes_peer), "fragment sizes differ from ndimage.label"
     print(f"peer scipy.ndimage.label (grid): {t_peer:.3f} s, {n_peer} fragments")
-    print(f"ours, exact lattice, 1.0 h     : {t0:.3f} s, {tab0.n} fragments (same as the peer), "
+    print(f"ours, exact lattice, 1.2 dx    : {t0:.3f} s, {tab0.n} fragments (same as the peer), "
           f"ratio ours/peer = {t0 / t_peer:.1f}")
     xj, _, _ = body(n_side, 0.03, rng)
     worst = t0
-    for f in (1.0, 1.5):
+    for f in (1.2, 1.5):
         t, (_, tab) = timed(lambda: ours(xj, f), a.repeat)
         worst = max(worst, t)
-        print(f"ours, jitter 0.03 dx, {f:.1f} h   : {t:.3f} s, {tab.n} fragments, "
+        print(f"ours, jitter 0.03 dx, {f:.1f} dx  : {t:.3f} s, {tab.n} fragments, "
               f"M_lr/M_intact = {tab.mass_kg[0] / ok.sum():.4f}, ratio ours/peer = {t / t_peer:.1f}")
     print(f"target: <= 3 s for 1e6 particles -> worst {worst:.2f} s: {'PASS' if worst <= 3.0 else 'FAIL'}")
 
