@@ -38,6 +38,14 @@ class BackendInfo:
     plugin: str
     available: bool
     missing: str | None  # the module that failed to import, if any
+    reason: str | None = None  # the backend's own unavailable_reason(), if any
+
+    @property
+    def why(self) -> str:
+        """Why it is unavailable, in words ("" when available)."""
+        if self.missing is not None:
+            return f"missing {self.missing}"
+        return self.reason or ""
 
 
 def _missing_requirement(cls: type[Backend]) -> str | None:
@@ -47,6 +55,18 @@ def _missing_requirement(cls: type[Backend]) -> str | None:
         except Exception:  # ImportError, or a broken install raising anything else
             return mod
     return None
+
+
+def _unavailable_reason(cls: type[Backend]) -> str | None:
+    """A backend's own availability check beyond imports (e.g. a compiler to build a plugin):
+    the optional classmethod ``unavailable_reason() -> str | None``."""
+    check = getattr(cls, "unavailable_reason", None)
+    if check is None:
+        return None
+    try:
+        return check() or None
+    except Exception as e:  # a broken check makes the backend unavailable, not the registry
+        return f"availability check failed: {type(e).__name__}: {e}"
 
 
 class BackendRegister:
@@ -81,6 +101,9 @@ class BackendRegister:
     def add_gravity(self, cls: type[Backend]) -> None:
         self._check_role(cls, "gravity"); self.add(cls)
 
+    def add_reaccumulator(self, cls: type[Backend]) -> None:
+        self._check_role(cls, "reaccumulator"); self.add(cls)
+
     def _check_role(self, cls: type[Backend], role: str) -> None:
         if getattr(cls, "role", None) != role:
             raise PluginError(f"plugin {self._plugin}: add_{role}({cls.__name__}) but its role is "
@@ -95,7 +118,9 @@ class Registry:
         self._infos: dict[tuple[str, str], BackendInfo] = {}
         for (role, name), (cls, plugin) in entries.items():
             missing = _missing_requirement(cls)
-            self._infos[(role, name)] = BackendInfo(role, name, cls, plugin, missing is None, missing)
+            reason = _unavailable_reason(cls) if missing is None else None
+            self._infos[(role, name)] = BackendInfo(role, name, cls, plugin, missing is None and reason is None,
+                                                    missing, reason)
         self.broken_plugins = broken
 
     def infos(self, role: str | None = None) -> list[BackendInfo]:
@@ -115,13 +140,14 @@ class Registry:
             raise BackendNotFound(f"{where}.backend = {name!r}: unknown {role} backend; "
                                   + self._listing(role))
         if not info.available:
-            raise BackendUnavailable(f"{where}.backend = {name!r}: not available, needs the "
-                                     f"package providing {info.missing!r}; " + self._listing(role))
+            need = (f"needs the package providing {info.missing!r}" if info.missing is not None
+                    else info.reason)
+            raise BackendUnavailable(f"{where}.backend = {name!r}: not available, {need}; " + self._listing(role))
         return info.cls
 
     def _listing(self, role: str) -> str:
         avail = [i.name for i in self.infos(role) if i.available]
-        unavail = [f"{i.name} (missing {i.missing})" for i in self.infos(role) if not i.available]
+        unavail = [f"{i.name} ({i.why})" for i in self.infos(role) if not i.available]
         text = f"available: {', '.join(avail) or '(none)'}"
         if unavail:
             text += f"; unavailable: {', '.join(unavail)}"

@@ -1,5 +1,7 @@
-"""LAMMPS solver backends: ``lammps-smd`` (MACHDYN SPH: ULSPH default, TLSPH) and
-``lammps-peri`` (peridynamics: PMB default, LPS), run through the LAMMPS Python API.
+"""LAMMPS solver backends, run through the LAMMPS Python API: ``lammps-rubble`` (the
+published material model of MODEL.md §7-8 as a compiled LAMMPS plugin, ``src/``; the default
+solver), ``lammps-smd`` (MACHDYN SPH: ULSPH default, TLSPH, for comparison) and
+``lammps-peri`` (peridynamics: PMB default, LPS).
 
 Self-gravity from any gravity backend through ``fix external pf/callback``
 (gathered across MPI ranks). The material mapping and its approximations are in
@@ -11,7 +13,7 @@ from __future__ import annotations
 import rubblebridge
 from rubblebridge.backends import SolverBackend
 
-from .options import LammpsPeriOptions, LammpsSmdOptions
+from .options import LammpsPeriOptions, LammpsRubbleOptions, LammpsSmdOptions
 
 
 def _unsupported(setup):
@@ -84,7 +86,46 @@ class LammpsPeri(_LammpsSolver):
         return o
 
 
+class LammpsRubble(_LammpsSolver):
+    """The full material model (Mie-Grueneisen, Collins, Ivanov, erosion, corrected gradient) as a
+    compiled LAMMPS plugin (pair + fix ``rubble/sph``); one discretisation with ``reference``."""
+
+    name = "lammps-rubble"
+    engine = "rubble"
+    Options = LammpsRubbleOptions
+
+    @classmethod
+    def unavailable_reason(cls) -> str | None:
+        """The plugin is built on first use: without a C++ compiler (and no build cached) the
+        backend is unavailable; lammps-smd is the fallback."""
+        from .build import unavailable_reason
+
+        why = unavailable_reason()
+        return None if why is None else f"{why}; fall back to solver.backend = 'lammps-smd'"
+
+    def run(self, setup, gravity, ctx):
+        """Run the impact (builds the plugin on first use); snapshots go to ``ctx.snapshot_sink``."""
+        _unsupported(setup)
+        from rubblebridge.errors import InputError
+
+        from .build import PluginBuildError, plugin_path
+        from .rubble import RubbleRunner
+
+        try:
+            path = plugin_path()
+        except PluginBuildError as e:
+            raise InputError(f"solver.backend = 'lammps-rubble': {e}; fall back to "
+                             "solver.backend = 'lammps-smd'") from None
+        return RubbleRunner(self.options, setup, gravity, ctx, path).run()
+
+    @classmethod
+    def verify_options(cls, problem: str, overrides: dict) -> dict:
+        """The verify keys are this engine's own options (alpha, beta); no velocity damping."""
+        return _verify_common(problem, overrides)
+
+
 @rubblebridge.hookimpl
 def rubblebridge_add_backends(register):
+    register.add_solver(LammpsRubble)
     register.add_solver(LammpsSmd)
     register.add_solver(LammpsPeri)

@@ -83,3 +83,25 @@ class LammpsPeriOptions(LammpsCommonOptions):
     s0: float | None = opt(None, gt=0.0, doc="critical stretch (overrides the derived value)")
     fracture_energy: float | None = opt(None, gt=0.0, doc="fracture energy G0 for s0", unit="J m^-2")
     alpha: float = opt(0.25, ge=0.0, doc="PERI alpha: s0 = s00 - alpha * s_min")
+
+
+@dataclass(frozen=True)
+class LammpsRubbleOptions(LammpsCommonOptions):
+    """``lammps-rubble``: the full material model (MODEL.md §7) as a compiled LAMMPS plugin.
+
+    The options mirror the ``reference`` solver's, so that both engines run one
+    discretisation; ``gravity_refresh`` / ``gravity_refresh_steps`` set when the
+    self-gravity field is re-evaluated.
+    """
+
+    alpha: float = opt(1.0, ge=0.0, doc="Monaghan artificial viscosity alpha (linear term)")
+    beta: float = opt(2.0, ge=0.0, doc="Monaghan artificial viscosity beta (quadratic term)")
+    av_eta: float = opt(0.1, gt=0.0, doc="eta/h in the AV denominator r^2 + (eta h)^2")
+    gradient_correction: bool = opt(True, doc="corrected velocity gradient L M^-1 (MODEL.md §8); plain "
+                                              "gradient where M is near-singular")
+    dt_force: float = opt(0.25, ge=0.0, doc="acceleration criterion dt <= k sqrt(h/|a|) (0 = off)")
+    erosion: bool = opt(True, doc="remove particles whose geometric strain exceeds the material's eps_ero")
+    gravity_refresh: float = opt(0.05, gt=0.0, le=10.0,
+                                 doc="re-evaluate self-gravity when a particle moved more than this many h "
+                                     "(relative to the bulk motion) since the last evaluation", unit="h")
+    gravity_refresh_steps: int = opt(50, ge=1, doc="re-evaluate self-gravity at least every N steps")

@@ -7,7 +7,10 @@ V_j = m_j / rho_j, sigma = S - p I.
 
 * continuity:      drho_i/dt = sum_j m_j v_ij . gW_ij
 * velocity gradient (Libersky-Petschek): L_i^ab = sum_j V_j (v_j - v_i)^a gW_ij^b,
-  eps_dot = (L + L^T)/2, Omega = (L - L^T)/2  (MODEL.md §8 writes x for v)
+  eps_dot = (L + L^T)/2, Omega = (L - L^T)/2  (MODEL.md §8 writes x for v); corrected
+  (option ``gradient_correction``, default on) to L_i M_i^-1 with
+  M_i = sum_j V_j (x_j - x_i) (x) gW_ij, plain where M_i is near-singular
+  (:mod:`rubblebridge.physics.gradient`)
 * momentum:        dv_i/dt = sum_j m_j T_ij . gW_ij,
   T_ij = sigma_i/rho_i^2 + sigma_j/rho_j^2 - Pi_ij I
 * energy:          de_i/dt = -(1/2) sum_j m_j v_ij . T_ij . gW_ij
@@ -49,6 +52,7 @@ from rubblebridge.errors import InputError, SolverError
 from rubblebridge.model import ImpactSetup, Snapshot, SolverResult
 from rubblebridge.physics import damage as dmg
 from rubblebridge.physics import eos
+from rubblebridge.physics import gradient as grad
 from rubblebridge.physics import kernel as kern
 from rubblebridge.physics import strength as stren
 
@@ -203,6 +207,7 @@ class ReferenceRun:
         self.kc = kern._constant(self.dim)
         self.series: dict[str, list] = {k: [] for k in SERIES}
         self.e_ext = 0.0
+        self.n_fallback = 0
 
     # ------------------------------------------------------------------ material
 
@@ -288,7 +293,8 @@ class ReferenceRun:
             f = -(pr[i] + pr[j] + pi_ij) * gw
         q = vij[0] * f[0] + vij[1] * f[1] + vij[2] * f[2]
         mi, mj = self.m[i], self.m[j]
-        ncol = 14 if self.has_strength else 5
+        corr = self.has_strength and self.o.gradient_correction
+        ncol = (23 if corr else 14) if self.has_strength else 5
         Pi = np.empty((ncol, npair))                           # rows summed onto i ...
         Pj = np.empty((ncol, npair))                           # ... and onto j
         Pi[0] = mj * vgw                                       # continuity
@@ -305,14 +311,23 @@ class ReferenceRun:
                     o = vij[a] * gw[b]
                     Pi[5 + 3 * a + b] = vj * o
                     Pj[5 + 3 * a + b] = vi * o
+            if corr:  # M_i^ab = -sum_j V_j x_ij^a gW_ij^b (same sign for j)
+                for a in range(3):
+                    for b in range(3):
+                        o = dx[a] * gw[b]
+                        Pi[14 + 3 * a + b] = vj * o
+                        Pj[14 + 3 * a + b] = vi * o
         tot = np.asarray(nb.Si @ Pi.T + nb.Sj @ Pj.T) if npair else np.zeros((n, ncol))
         drho = tot[:, 0].copy()
         a = tot[:, 1:4].copy()
         de = tot[:, 4].copy()
         dS = np.zeros((n, 3, 3))
         geo = np.zeros(n)
+        fallback = np.zeros(n, bool)
         if self.has_strength:
             L = tot[:, 5:14].reshape(n, 3, 3)
+            if corr:
+                L, fallback = grad.correct(L, tot[:, 14:23].reshape(n, 3, 3), active=~st.eroded, dim=self.dim)
             s = self.strong
             dS[s] = stren.jaumann_rate(st.S[s], L[s], self.G[s])
             geo = dmg.equivalent_strain_rate(0.5 * (L + np.swapaxes(L, 1, 2)))
@@ -335,6 +350,7 @@ class ReferenceRun:
             a[self.fixed] = 0.0
         if self.dim < 3:
             a[:, self.dim:] = 0.0
+        self.n_fallback = int(fallback.sum())
         return Rates(a, drho, de, dS, geo, p, c, a_grav, pot, damp, held)
 
     # ------------------------------------------------------------------ integration
@@ -473,7 +489,7 @@ class ReferenceRun:
     def snapshot(self, st: State, rt: Rates, step: int, t: float) -> Snapshot:
         return Snapshot(step=step, time=t, position=st.x, velocity=st.v, density=st.rho, energy=st.e,
                         damage=st.D, pressure=self.pressure(st), plastic_strain=st.eps_p, eroded=st.eroded,
-                        gravity_acceleration=rt.a_grav)
+                        gravity_acceleration=rt.a_grav, deviatoric_stress=st.S)
 
     # ------------------------------------------------------------------ checkpoints
 
@@ -612,6 +628,8 @@ class ReferenceRun:
                    "particle_steps_per_s": self.n * nsteps / wall if wall > 0 else 0.0,
                    "n_neighbour_builds": self.nb.n_builds, "n_pairs": int(self.nb.i.size),
                    "n_eroded": int(st.eroded.sum()),
+                   "gradient_correction": bool(self.o.gradient_correction),
+                   "n_gradient_fallback": self.n_fallback,
                    "energy_drift_rel": (self.series["e_tot_J"][-1] - self.series["e_ext_J"][-1] - self.e0)
                    / self.e_scale}
         ts = {k: np.array(v) for k, v in self.series.items()}
