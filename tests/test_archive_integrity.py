@@ -1,0 +1,193 @@
+"""Damaged archives: one test per kind of damage. Each gives a clear error (exit 1, naming the
+object) or a recomputation, never exit 0 with a wrong number.
+
+One tiny run (reference solver, seeded, so a recomputation gives the same numbers bit for bit)
+is made once; every test damages its own copy (a finished archive is one file).
+"""
+
+import logging
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from rubblebridge import cli
+from rubblebridge.archive import Archive
+from rubblebridge.errors import ArchiveError
+from rubblebridge.run import Run
+
+TINY = Path(__file__).parent / "data" / "tiny.toml"
+
+
+@pytest.fixture(scope="module")
+def original(tmp_path_factory):
+    out = tmp_path_factory.mktemp("integrity") / "tiny.h5md"
+    summaries = Run.from_toml(TINY, output=out, progress=False).execute()
+    return out, summaries
+
+
+@pytest.fixture
+def copy(original, tmp_path):
+    out = tmp_path / "copy.h5md"
+    shutil.copy(original[0], out)
+    return out
+
+
+def _cli(capsys, *argv):
+    code = cli.main(list(argv))
+    o = capsys.readouterr()
+    return code, o.out, o.err
+
+
+def _rerun(path, caplog):
+    with caplog.at_level(logging.INFO, logger="rubblebridge"):
+        return Run.from_toml(TINY, output=path, progress=False).execute()
+
+
+def test_sound_archive_verifies(original, capsys):
+    code, out, err = _cli(capsys, "info", "--check", str(original[0]))
+    assert code == 0, err
+    assert "ok: trajectory (3 snapshots)" in out and "archive verified" in out
+
+
+def test_flipped_byte_in_a_summary_attribute(original, copy, capsys):
+    m_lr = original[1]["analysis"]["m_lr_fraction"]
+    raw = bytearray(copy.read_bytes())
+    needle = np.float64(m_lr).tobytes()
+    hits = [i for i in range(len(raw) - 7) if raw[i:i + 8] == needle]
+    assert hits  # the value is stored as a little-endian float64 attribute
+    for i in hits:
+        raw[i + 6] ^= 0x10  # a high mantissa byte: M_lr changes by ~1e-2 relative
+    copy.write_bytes(bytes(raw))
+    with h5py.File(copy, "r") as f:  # the damage is real: read raw, the number is wrong
+        flipped = float(f["stages/analysis/summary"].attrs["m_lr_fraction"])
+    assert abs(flipped - m_lr) > 1e-4 * m_lr
+    for argv in (("info", str(copy)), ("info", "--json", str(copy))):
+        code, out, err = _cli(capsys, *argv)
+        assert code == 1, (out, err)
+        assert "/stages/analysis" in err and "checksum" in err
+        assert f"{flipped:.4g}" not in out and repr(flipped) not in out
+
+
+def test_doubled_positions(original, copy, capsys, caplog):
+    with h5py.File(copy, "r+") as f:  # written through HDF5: its own Fletcher32 is rewritten, ours is not
+        d = f["particles/trajectory/position/value"]
+        d[-1] = 2.0 * d[-1]
+    code, out, err = _cli(capsys, "analyse", "--no-figures", str(copy))
+    assert code == 1, (out, err)
+    assert "/particles/trajectory/position/value row 2" in err and "checksum" in err
+    code, out, err = _cli(capsys, "info", "--check", str(copy))
+    assert code == 1 and "position/value row" in err
+    # run: the impact stage is damaged, so it is recomputed (not "up to date"), and the analysis with it
+    s = _rerun(copy, caplog)
+    assert "damaged" in caplog.text and "stage impact: up to date" not in caplog.text
+    assert s["analysis"]["m_lr_fraction"] == original[1]["analysis"]["m_lr_fraction"]
+    assert s["impact"]["wall_time_s"] != original[1]["impact"]["wall_time_s"]  # recomputed
+    assert s["fill"]["wall_time_s"] == original[1]["fill"]["wall_time_s"]      # kept
+
+
+def test_dropped_last_snapshot(original, copy, capsys, caplog):
+    with h5py.File(copy, "r+") as f:
+        p = f["particles/trajectory"]
+        for name in p:
+            if isinstance(p[name], h5py.Group) and "value" in p[name]:
+                for k in ("step", "time", "value"):
+                    p[name][k].resize(p[name][k].shape[0] - 1, axis=0)
+    assert Archive(copy).n_snapshots() == 2
+    with pytest.raises(ArchiveError, match="holds 2 snapshots, the impact stage committed 3"):
+        Archive(copy).snapshot(-1)
+    code, out, err = _cli(capsys, "analyse", "--no-figures", str(copy))
+    assert code == 1 and "committed 3" in err, (out, err)
+    s = _rerun(copy, caplog)
+    assert Archive(copy).n_snapshots() == 3
+    assert s["impact"]["t_end_s"] == original[1]["impact"]["t_end_s"]
+    assert s["analysis"]["m_lr_fraction"] == original[1]["analysis"]["m_lr_fraction"]
+
+
+def test_particles_deleted(original, copy, capsys, caplog):
+    with h5py.File(copy, "r+") as f:
+        del f["particles"]
+    assert "/particles/trajectory is missing" in Archive(copy).stage_problem("impact")
+    assert Archive(copy).stage_status("impact")[0] is False
+    code, out, err = _cli(capsys, "info", "--check", str(copy))
+    assert code == 1 and "/particles/trajectory is missing" in err
+    s = _rerun(copy, caplog)
+    assert "stage impact: up to date" not in caplog.text and "stage analysis: up to date" not in caplog.text
+    assert Archive(copy).n_snapshots() == 3
+    assert s["analysis"]["m_lr_fraction"] == original[1]["analysis"]["m_lr_fraction"]
+
+
+def test_extra_group_under_stages(original, copy, capsys, caplog):
+    with h5py.File(copy, "r+") as f:
+        g = f["stages"].create_group("bogus")
+        g.create_dataset("x", data=np.arange(3))
+    with caplog.at_level(logging.WARNING, logger="rubblebridge"):
+        code, out, err = _cli(capsys, "info", str(copy))
+    assert code == 0, err
+    assert "ignoring unknown group(s) under /stages: bogus" in caplog.text
+    assert f"m_lr_fraction = {original[1]['analysis']['m_lr_fraction']:.4g}" in out
+    s = _rerun(copy, caplog)
+    assert "stage analysis: up to date" in caplog.text
+    assert s["analysis"]["wall_time_s"] == original[1]["analysis"]["wall_time_s"]  # nothing recomputed
+
+
+def test_missing_dataset_and_stage_without_output(original, copy, capsys, caplog):
+    with h5py.File(copy, "r+") as f:
+        del f["stages/fill/output/position"]
+    code, out, err = _cli(capsys, "info", "--check", str(copy))
+    assert code == 1 and "/stages/fill/output/position is missing" in err
+    s = _rerun(copy, caplog)
+    assert "stage fill: the archive's copy is damaged" in caplog.text
+    assert s["fill"]["n_particles"] == original[1]["fill"]["n_particles"]
+    assert s["excise"]["wall_time_s"] == original[1]["excise"]["wall_time_s"]
+    with h5py.File(copy, "r+") as f:  # a stage marked complete whose output is gone
+        del f["stages/excise/output"]
+    assert "/stages/excise/output is missing" in Archive(copy).stage_problem("excise")
+    assert Archive(copy).stage_status("excise") == (False, Archive(copy).stage_status("excise", check=False)[1])
+    with pytest.raises(ArchiveError, match="excise"):
+        Archive(copy).read_stage("excise")
+
+
+@pytest.mark.parametrize("fraction", [0.02, 0.5, 0.98])
+def test_truncated_archive_is_exit_1(original, copy, capsys, fraction):
+    size = copy.stat().st_size
+    with open(copy, "rb+") as fh:
+        fh.truncate(int(size * fraction))
+    for argv in (("info", str(copy)), ("info", "--check", str(copy)), ("analyse", "--no-figures", str(copy))):
+        code, out, err = _cli(capsys, *argv)
+        assert code == 1, (argv, out, err)
+        assert "truncated" in err or "damaged" in err
+        assert "Traceback" not in err
+
+
+def test_not_an_hdf5_file_is_bad_input(tmp_path, capsys):
+    txt = tmp_path / "notes.h5md"
+    txt.write_text("not an archive\n")
+    code, out, err = _cli(capsys, "info", str(txt))
+    assert code == 2 and "not an HDF5 file" in err
+
+
+def test_damaged_live_snapshot_file(tmp_path):
+    """A live (unfinished) trajectory: a flipped byte in a snapshot file is caught on read."""
+    from rubblebridge.model import Body, Snapshot
+
+    rng = np.random.default_rng(1)
+    b = Body.from_arrays(rng.uniform(-5, 5, (50, 3)), 1.0, 1.0, 1000.0, spacing=1.0)
+    a = Archive(tmp_path / "live.h5md")
+    for k in range(3):
+        s = Snapshot(step=k, time=0.1 * k, position=b.position + k, velocity=b.velocity, density=b.density,
+                     energy=b.energy, damage=b.damage)
+        a.start_trajectory(b, s) if k == 0 else a.append_snapshot(s)
+    f1 = a.snapshot_dir / "s1.h5"
+    raw = bytearray(f1.read_bytes())
+    needle = np.float64(b.position[7, 1] * 1e9 + 1e9).tobytes()  # position stored in nm
+    i = bytes(raw).index(needle)
+    raw[i + 5] ^= 0x01
+    f1.write_bytes(bytes(raw))
+    a.snapshot(0), a.snapshot(2)  # the others are fine
+    with pytest.raises(ArchiveError, match="s1.h5"):
+        a.snapshot(1)
+    with pytest.raises(ArchiveError, match="s1.h5"):
+        a.verify()
