@@ -136,15 +136,17 @@ def _cmd_info(args) -> int:
     p = Path(args.archive)
     if p.is_dir():
         raise InputError(f"{args.archive}: is a folder, not a run archive")
-    if p.is_file():
-        import h5py
-
-        if not h5py.is_hdf5(p):
-            raise InputError(f"{args.archive}: not an HDF5 file, so not a run archive")
+    if p.is_file() and not Archive(p).has_hdf5_signature():  # a damaged HDF5 file is exit 1, below
+        raise InputError(f"{args.archive}: not an HDF5 file, so not a run archive")
     a = Archive(args.archive)
-    summaries = a.summaries() if a.exists else None
-    if summaries is None:
+    if not a.exists:
         raise InputError(f"{args.archive}: no such run archive")
+    if getattr(args, "check", False):  # every checksum, stage and snapshot; ArchiveError -> exit 1
+        for line in a.verify():
+            print(f"ok: {line}")
+        print(f"{a.path}: archive verified")
+        return 0
+    summaries = a.summaries()
     if args.json:
         print(json.dumps({"archive": str(a.path), "stages": summaries}, indent=1, default=str))
         return 0
@@ -195,6 +197,8 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="summaries of a run archive")
     i.add_argument("archive")
     i.add_argument("--json", action="store_true", help='print {"stages": {"<stage>": {...}}}')
+    i.add_argument("--check", action="store_true",
+                   help="verify every checksum, stage and snapshot (exit 1 naming the first damaged dataset)")
     i.set_defaults(func=_cmd_info)
 
     for name, (module, conf, main, help_) in EXTERNAL_COMMANDS.items():
