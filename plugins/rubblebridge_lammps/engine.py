@@ -202,7 +202,9 @@ class Runner:
         if self.rank == 0:
             st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(),
                   "t_offset": self.t_offset if self.engine == "peri" else 0.0,
-                  "step0": self.step0}
+                  "step0": self.step0,
+                  # observables and counters so far: a resumed run continues them (rubblebridge, not LAMMPS)
+                  "series": self.series, "counters": self._counters()}
             tmp = self.workdir / (RESTART_STATE + ".tmp")
             tmp.write_text(json.dumps(st))
             tmp.replace(self.workdir / RESTART_STATE)
@@ -232,6 +234,8 @@ class Runner:
         else:
             self._rank0_workdir = self.workdir
         self.s = Session(self.workdir)
+        self._prior: dict[str, float] = {}
+        self._wall0 = self._wall_run0 = wall0
         try:
             return self._run(state, data, wall0)
         finally:
@@ -256,12 +260,16 @@ class Runner:
             k = int(state["k"]) + 1
             self.t_offset = float(state.get("t_offset", 0.0))
             self.step0 = int(state.get("step0", 0))
+            self.series = {k2: list(v) for k2, v in state.get("series", {}).items()}
+            self._prior = dict(state.get("counters", {}))
             self.log.info("resuming LAMMPS from %s (t = %.6g s, step %d)", state["file"], state["time"],
                           state["step"])
         before, after = script.peri_separation_commands(setup, self.layout) if state is None else ([], [])
         s.cmds(before + after)
         s.cmd("run 0 post no")
         self._raise_gravity_error()
+        if self.coupler is not None:  # the setup call is not part of the run (on resume its step is > 0)
+            self.coupler.seconds_in_run = 0.0
         t_snap = o.t_end / o.n_snapshots
         final = None
         last_step = -1
@@ -269,7 +277,7 @@ class Runner:
             final = self.snapshot()
             self._emit(final)
             last_step = s.step()
-        wall_run0 = time.perf_counter()
+        wall_run0 = self._wall_run0 = time.perf_counter()
         bar = None
         if self.ctx.progress and self.rank == 0:
             from tqdm import tqdm  # noqa: PLC0415
@@ -343,18 +351,32 @@ class Runner:
         c = _mpi.comm()
         if c is not None and self.size > 1:
             final = c.bcast(final, root=0)
-        wall = time.perf_counter() - wall0
-        wall_run = time.perf_counter() - wall_run0
+        cnt = self._counters()  # the whole run: this part plus the interrupted ones before a resume
+        wall_run = cnt["wall_run_s"]
         summary = {"n_particles": self.n, "n_steps": s.step(), "t_end_s": self.elapsed(),
-                   "wall_s": wall, "wall_run_s": wall_run, "n_ranks": self.size,
+                   "wall_s": cnt["wall_s"], "wall_run_s": wall_run, "n_ranks": self.size,
                    "n_eroded": int(final.eroded.sum()) if final.eroded is not None else 0}
         if self.coupler is not None:
-            summary["gravity_callback_s"] = self.coupler.seconds
-            summary["gravity_calls"] = self.coupler.calls
-            summary["gravity_backend_s"] = self.coupler.backend_seconds
-            summary["gravity_share_of_run"] = self.coupler.seconds_in_run / wall_run if wall_run > 0 else 0.0
+            summary["gravity_callback_s"] = cnt["gravity_callback_s"]
+            summary["gravity_calls"] = cnt["gravity_calls"]
+            summary["gravity_backend_s"] = cnt["gravity_backend_s"]
+            summary["gravity_share_of_run"] = cnt["gravity_in_run_s"] / wall_run if wall_run > 0 else 0.0
         ts = {k2: np.asarray(v) for k2, v in self.series.items()}
         return SolverResult(final=final, n_steps=s.step(), timeseries=ts, summary=summary, log=s.text())
+
+    def _counters(self) -> dict[str, float]:
+        """Wall times (s) and gravity counters of the run so far, including the parts before a
+        resume (stored with each restart); the work redone after a restart is counted once."""
+        p, now = self._prior, time.perf_counter()
+        c = {"wall_s": p.get("wall_s", 0.0) + now - self._wall0,
+             "wall_run_s": p.get("wall_run_s", 0.0) + now - self._wall_run0}
+        if self.coupler is not None:
+            g = self.coupler
+            c.update(gravity_callback_s=p.get("gravity_callback_s", 0.0) + g.seconds,
+                     gravity_calls=int(p.get("gravity_calls", 0)) + g.calls,
+                     gravity_backend_s=p.get("gravity_backend_s", 0.0) + g.backend_seconds,
+                     gravity_in_run_s=p.get("gravity_in_run_s", 0.0) + g.seconds_in_run)
+        return c
 
     def _set_initial_energy(self) -> None:
         e = self.s.lmp.numpy.extract_atom("esph")
