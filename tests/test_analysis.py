@@ -449,15 +449,17 @@ def test_campaign_shares_the_stages_before_the_varied_key():
 
 @pytest.mark.slow
 def test_campaign_of_four_runs_yields_qstar_with_bracket(tmp_path):
-    """Four impact speeds on the tiny 7 m target (reference SPH, 3 ms: the shock crosses it): M_lr/M_target
-    falls through 0.5. Measured (rebound aggregate): 0.989, 0.424, 0.234, 0.152 at 0.3, 1, 2, 3 km/s ->
-    Q*_D = 1.22e3 J/kg (1.2e7 erg/g), bracket [125, 1393] J/kg; ~75 s on 2 busy cores."""
+    """Four impact speeds of a 1.4 m projectile on the tiny 7 m target (reference SPH, 3 ms: the shock
+    crosses it): M_lr/M_target falls through 0.5. Measured (rebound aggregate, link 1.2 dx): 0.995, 0.903,
+    0.580, 0.435 at 0.3, 1, 2, 3 km/s -> Q*_S = 4.4e4 J/kg (4.4e8 erg/g), bracket [2.6e4, 5.9e4] J/kg;
+    ~65 s on 2 busy cores. (With the old exact-h linking a 0.7 m projectile already gave 0.424 at 1 km/s:
+    most of that "disruption" was the fragment definition.)"""
     _pipeline_or_skip()
     from rubblebridge.cli import main
 
     path = _campaign_file(tmp_path, {"vary": "impact.speed", "values": [300.0, 1000.0, 2000.0, 3000.0],
                                      "processes": 2, "name": "qs"},
-                          **{"solver.t_end": 3e-3, "impact.radius": 0.7, "aggregate.allow_unsettled": True})
+                          **{"solver.t_end": 3e-3, "impact.radius": 1.4, "aggregate.allow_unsettled": True})
     assert main(["campaign", str(path)]) == 0
     out = tmp_path / "runs" / "qs"
     summary = json.loads((out / "campaign.json").read_text())
