@@ -54,6 +54,8 @@ def test_reference_run_interrupted_in_impact_keeps_observables_and_wall_time(tmp
         np.testing.assert_allclose(obs[k], obs_full[k], rtol=1e-9, atol=1e-12 * np.abs(obs_full[k]).max(), err_msg=k)
     assert resumed["impact"]["wall_time_s"] > carried  # the killed part is counted
     assert resumed["impact"]["n_steps"] == full["impact"]["n_steps"]
+    assert resumed["impact"]["n_neighbour_builds"] == full["impact"]["n_neighbour_builds"]
+    assert resumed["impact"]["wall_s"] > 0
     assert Archive(out).n_snapshots() == 3
     assert not (tmp_path / "r.work").exists()
 

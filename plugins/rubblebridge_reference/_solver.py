@@ -503,7 +503,8 @@ class ReferenceRun:
                        if getattr(rt, k) is not None})
         arrays.update({f"series_{k}": np.array(v) for k, v in self.series.items()})
         arrays.update(step=step, t=t, k_out=k_out, e_ext=self.e_ext, e0=self.e0, e_scale=self.e_scale,
-                      n=self.n)
+                      n=self.n, n_builds=self.nb.n_builds,  # counters continue on resume
+                      wall_s=self._wall_before + _time.perf_counter() - self._wall0)
         with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
         os.replace(tmp, path)
@@ -524,6 +525,8 @@ class ReferenceRun:
             self.series = {k: list(z[f"series_{k}"]) for k in SERIES}
             self.e_ext, self.e0, self.e_scale = float(z["e_ext"]), float(z["e0"]), float(z["e_scale"])
             step, t, k_out = int(z["step"]), float(z["t"]), int(z["k_out"])
+            self._builds_before = int(z["n_builds"]) if "n_builds" in z else None
+            self._wall_before = float(z["wall_s"]) if "wall_s" in z else 0.0
         scale = float(np.abs(st.x).max()) + float(self.h.max())
         if not np.allclose(st.x, snap.position, rtol=0, atol=1e-6 * scale) or not np.isclose(t, snap.time):
             raise SolverError(f"reference: checkpoint {path} does not match the archive's snapshot at step "
@@ -545,11 +548,14 @@ class ReferenceRun:
     def run(self) -> SolverResult:
         o, ctx = self.o, self.ctx
         t_out = o.t_end / o.n_snapshots
-        wall0 = _time.perf_counter()
+        wall0 = self._wall0 = _time.perf_counter()
+        self._wall_before = 0.0  # wall time of the run's parts before a resume (s)
         sink = ctx.snapshot_sink or (lambda s: None)
         if ctx.resume and ctx.last_snapshot is not None:
             st, rt, step, t, k_out = self.restore(ctx.last_snapshot)
             self.nb.build(st.x, ~st.eroded, self.h)
+            if self._builds_before is not None:  # the lists rebuilt here stand for those of the checkpoint
+                self.nb.n_builds = self._builds_before
             self.log.info("reference: resumed at step %d, t = %.6g s", step, t)
             step0 = step
         else:
@@ -624,7 +630,7 @@ class ReferenceRun:
             sink(last)
         wall = _time.perf_counter() - wall0
         nsteps = step - step0
-        summary = {"n_steps": step, "wall_s": wall, "stop_reason": reason,
+        summary = {"n_steps": step, "wall_s": self._wall_before + wall, "stop_reason": reason,
                    "particle_steps_per_s": self.n * nsteps / wall if wall > 0 else 0.0,
                    "n_neighbour_builds": self.nb.n_builds, "n_pairs": int(self.nb.i.size),
                    "n_eroded": int(st.eroded.sum()),
