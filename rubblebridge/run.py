@@ -143,7 +143,11 @@ class Run:
         self._write_provenance()
         if i_from is not None:
             for s in STAGES[:i_from]:
-                done, h = self.archive.stage_status(s)
+                problem = self.archive.stage_problem(s)
+                if problem is not None:  # damage is a runtime failure (exit 1), not bad input
+                    raise ArchiveError(f"--from {STAGES[i_from]}: stage {s!r} is damaged ({problem}); "
+                                       "run without --from to recompute it")
+                done, h = self.archive.stage_status(s, check=False)
                 if not done or h != self.config.stage_hash(s):
                     raise InputError(f"--from {STAGES[i_from]}: stage {s!r} is missing or out of date in "
                                      f"{self.archive.path}; run without --from first")
@@ -231,6 +235,8 @@ class Run:
         """Output of ``stage``: from the archive when up to date, else computed."""
         if stage in self._cache:
             return self._cache[stage]
+        if not self.stage_on(stage):
+            return None  # an optional stage switched off: nothing computed, nothing written
         state = self._begin(stage)
         if state is None:
             out = self.archive.read_stage(stage)
@@ -241,9 +247,20 @@ class Run:
         self._cache[stage] = out
         return out
 
+    def stage_on(self, stage: str) -> bool:
+        """False for an optional stage the run file does not switch on (``reaccumulate``
+        without a ``[reaccumulate]`` table, or with ``enabled = false``)."""
+        if stage not in runfile.OPTIONAL_STAGE_SECTIONS:
+            return True
+        if self.config.backends.get(stage) is None:
+            return False
+        return bool(getattr(self.config.options.get(stage), "enabled", True))
+
     def load(self, stage: str) -> Any:
         """The output dataclass of a stage (computing it if needed)."""
         _stage_index(stage, "stage")
+        if not self.stage_on(stage):
+            raise InputError(f"stage {stage!r} is off: add a [{stage}] table (enabled = true) to the run file")
         return self._ensure(stage)
 
     def build_impact_setup(self) -> ImpactSetup:
@@ -401,6 +418,11 @@ class Run:
         result = analyse_archive(self.archive, setup, self._opts("analysis"),
                                  figures=self.config.options["output"].figures)
         return result, dict(result.summary)
+
+    def _stage_reaccumulate(self, resume: bool):
+        from .reaccumulate import run_stage
+
+        return run_stage(self, resume)
 
     def _figures(self, kind: str, *objs: Any, **options: Any) -> None:
         """Stage figures; a plotting failure is logged, never fatal."""

@@ -144,3 +144,93 @@ def test_sigkill_during_write_leaves_readable_archive(tmp_path):
         assert last.step == n - 1
         np.testing.assert_allclose(last.position - a.snapshot(0).position, last.step, rtol=0, atol=1e-9)
         path.unlink()
+    print("killed while live (True) or after packing (False):", layouts)
+
+
+def test_packed_trajectory_is_one_file_read_by_mdanalysis(tmp_path):
+    """Completing the impact stage packs the snapshot files into the main file: one file, the
+    same numbers, still H5MD for MDAnalysis, and a copy of it stands on its own."""
+    import shutil
+
+    import MDAnalysis as mda
+
+    a = Archive(tmp_path / "r.h5md")
+    b = _body()
+    a.start_trajectory(b, _snap(b, 0, 0.0))
+    for k in range(1, 4):
+        a.append_snapshot(_snap(b, 10 * k, 1e-3 * k, shift=float(k)))
+    live = [a.snapshot(i) for i in range(4)]
+    a.write_stage("impact", {"setup": "not needed here"}, {"t_end_s": 3e-3}, "h", complete=True)
+    assert not a.snapshot_dir.exists()
+    (tmp_path / "moved").mkdir()
+    c = Archive(shutil.copy(a.path, tmp_path / "moved" / "r.h5md"))
+    assert c.n_snapshots() == 4
+    for i, s in enumerate(live):
+        t = c.snapshot(i)
+        assert (t.step, t.time) == (s.step, s.time)
+        np.testing.assert_array_equal(t.position, s.position)
+        np.testing.assert_array_equal(t.damage, s.damage)
+    with h5py.File(c.path, "r") as f:
+        d = f["particles/trajectory/position/value"]
+        assert d.shape == (4, b.n, 3) and not d.is_virtual and d.fletcher32
+    u = mda.Universe(str(c.path))
+    assert len(u.trajectory) == 4
+    u.trajectory[3]
+    np.testing.assert_allclose(u.atoms.positions, (b.position + 3) * 1e10, rtol=1e-6)
+    assert c.verify()[-1].startswith("trajectory (4 snapshots)")
+
+
+def test_append_does_not_rewrite_the_main_file(tmp_path):
+    """The cost of a snapshot cannot grow with the trajectory: appending leaves the main file
+    untouched (same inode, size, mtime) and writes one file of the same size per snapshot."""
+    a = Archive(tmp_path / "r.h5md")
+    b = _body(n=500)
+    a.start_trajectory(b, _snap(b, 0, 0.0))
+    st = a.path.stat()
+    for k in range(1, 6):
+        a.append_snapshot(_snap(b, k, 1e-3 * k, shift=float(k)))
+    st2 = a.path.stat()
+    assert (st2.st_ino, st2.st_size, st2.st_mtime_ns) == (st.st_ino, st.st_size, st.st_mtime_ns)
+    sizes = {(a.snapshot_dir / f"s{k}.h5").stat().st_size for k in range(1, 6)}
+    assert len(sizes) == 1
+    assert a.n_snapshots() == 6
+
+
+PACKER = textwrap.dedent("""
+    import sys, numpy as np
+    from rubblebridge.archive import Archive
+    from rubblebridge.model import Body, Snapshot
+    n = 100_000
+    b = Body.from_arrays(np.random.default_rng(0).uniform(0, 1, (n, 3)), 1.0, 1.0, 1.0, spacing=1.0)
+    a = Archive(sys.argv[1])
+    s = lambda k: Snapshot(step=k, time=float(k), position=b.position + k, velocity=b.velocity,
+                           density=b.density, energy=b.energy, damage=b.damage)
+    a.start_trajectory(b, s(0))
+    for k in range(1, 6):
+        a.append_snapshot(s(k))
+    print("packing", flush=True)
+    a.pack_trajectory()
+    print("packed", flush=True)
+""")
+
+
+def test_sigkill_while_packing_leaves_every_snapshot(tmp_path):
+    path = tmp_path / "pack.h5md"
+    script = tmp_path / "packer.py"
+    script.write_text(PACKER)
+    layouts = []
+    for delay in (0.05, 0.3):
+        p = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE, text=True)
+        assert p.stdout.readline().strip() == "packing"
+        time.sleep(delay)
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        a = Archive(path)
+        layouts.append(a.snapshot_dir.exists())
+        assert a.n_snapshots() == 6  # live or packed, never partly
+        assert a.snapshot(-1).step == 5
+        a.pack_trajectory()  # finishing the job later works
+        assert a.n_snapshots() == 6 and not a.snapshot_dir.exists()
+        np.testing.assert_allclose(a.snapshot(-1).position - a.snapshot(0).position, 5.0, atol=1e-9)
+        path.unlink()
+    print("killed while live (True) or after packing (False):", layouts)

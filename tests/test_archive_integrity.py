@@ -191,3 +191,12 @@ def test_damaged_live_snapshot_file(tmp_path):
         a.snapshot(1)
     with pytest.raises(ArchiveError, match="s1.h5"):
         a.verify()
+
+
+def test_from_over_a_damaged_stage_is_exit_1(original, copy, capsys):
+    with h5py.File(copy, "r+") as f:
+        del f["stages/excise/output"]
+    with pytest.raises(ArchiveError, match="stage 'excise' is damaged"):
+        Run.from_toml(TINY, output=copy, progress=False).execute(from_stage="impact")
+    code, out, err = _cli(capsys, "run", str(TINY), "-o", str(copy), "--from", "impact", "--no-progress")
+    assert code == 1 and "run without --from to recompute it" in err
