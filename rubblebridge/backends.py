@@ -1,4 +1,4 @@
-"""Base classes of the four backend roles.
+"""Base classes of the five backend roles.
 
 A backend class declares
 
@@ -29,8 +29,9 @@ from .options import Options, opt
 if TYPE_CHECKING:  # pragma: no cover
     from .excise import Excised
     from .model import Aggregate, Body, ImpactSetup, Material, PebbleSet, Snapshot, SolverResult
+    from .reaccumulate import HandOff, Reaccumulation
 
-ROLES = ("aggregator", "filler", "solver", "gravity")
+ROLES = ("aggregator", "filler", "solver", "gravity", "reaccumulator")
 
 G_SI = 6.674e-11  # m^3 kg^-1 s^-2
 
@@ -201,4 +202,34 @@ class SolverBackend(Backend):
 
     @abc.abstractmethod
     def run(self, setup: "ImpactSetup", gravity: GravityBackend | None, ctx: StageContext) -> "SolverResult":
+        ...
+
+
+# --------------------------------------------------------------------------- reaccumulator
+
+
+@dataclass(frozen=True)
+class ReaccumulatorOptions(Options):
+    """Options every re-accumulation backend understands (the ``[reaccumulate]`` table)."""
+
+    enabled: bool = opt(True, doc="run the reaccumulate stage (a [reaccumulate] table switches it on; "
+                                  "false keeps the table but skips the stage)")
+    t_ff_multiple: float = opt(10.0, gt=0.0, doc="simulated time in free-fall times of the target, "
+                                                 "t_ff = sqrt(R^3 / (G M)) (R: its volume-equivalent radius)",
+                               unit="t_ff")
+    density: float = opt(0.0, ge=0.0, doc="density giving each sphere its volume-equivalent radius "
+                                          "r = (3 m / (4 pi rho))^(1/3); 0: the SPH particles' own density "
+                                          "(the material's, sum of m/rho per fragment)", unit="kg/m^3")
+    G: float = opt(G_SI, gt=0.0, doc="gravitational constant", unit="m^3 kg^-1 s^-2")
+
+
+class ReaccumulatorBackend(Backend):
+    """End state of an impact as spheres (a :class:`~rubblebridge.reaccumulate.HandOff`) ->
+    their gravitational re-accumulation (a :class:`~rubblebridge.reaccumulate.Reaccumulation`)."""
+
+    role = "reaccumulator"
+    Options = ReaccumulatorOptions
+
+    @abc.abstractmethod
+    def reaccumulate(self, handoff: "HandOff", ctx: StageContext) -> "Reaccumulation":
         ...

@@ -31,6 +31,8 @@ solver      impact setup -> trajectory (snapshots in the archive)  ``lammps-smd`
                                                                    ``lammps-peri``,
                                                                    ``reference``
 gravity     positions, masses -> accelerations, potentials (SI)    ``kdtree``, ``direct``
+reaccumula- fragments + free particles after the impact, as        ``rebound``
+tor         spheres -> gravitational re-accumulation (Q*_D)
 =========== ===================================================== =========================
 """
 
@@ -49,10 +51,11 @@ hookimpl = pluggy.HookimplMarker("rubblebridge")
 
 @hookspec
 def rubblebridge_add_backends(register: "BackendRegister") -> None:
-    """Register backend classes for the four roles.
+    """Register backend classes for the five roles.
 
     Call ``register.add_aggregator(cls)``, ``register.add_filler(cls)``,
-    ``register.add_solver(cls)`` or ``register.add_gravity(cls)`` (or
+    ``register.add_solver(cls)``, ``register.add_gravity(cls)`` or
+    ``register.add_reaccumulator(cls)`` (or
     ``register.add(cls)``; the role is read from ``cls.role``). A class whose
     ``requires`` modules do not import is still registered and listed as
     unavailable, with the missing module, so users learn what to install.
@@ -64,6 +67,6 @@ def rubblebridge_stage_finished(stage: str, summary: Mapping[str, Any], archive:
     """Called after a pipeline stage has written its output to the archive.
 
     ``stage`` is one of ``pebbles``, ``aggregate``, ``excise``, ``fill``,
-    ``impact``, ``analysis``; ``summary`` the flat stage summary (units in the
+    ``impact``, ``analysis``, ``reaccumulate`` (only when on); ``summary`` the flat stage summary (units in the
     key names); ``archive`` the path of the run archive (HDF5).
     """

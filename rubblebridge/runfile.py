@@ -57,9 +57,10 @@ BACKEND_SECTIONS: dict[str, tuple[str, str]] = {
     "fill": ("filler", "lattice"),
     "solver": ("solver", "lammps-smd"),
     "gravity": ("gravity", "kdtree"),
+    "reaccumulate": ("reaccumulator", "rebound"),  # optional stage: on only with a [reaccumulate] table
 }
 #: backend tables of optional stages: absent table -> stage off (backend None, nothing validated)
-OPTIONAL_STAGE_SECTIONS: tuple[str, ...] = ()
+OPTIONAL_STAGE_SECTIONS = ("reaccumulate",)
 TOP_LEVEL_KEYS = ("seed", "name", "description")
 OTHER_SECTIONS = ("material", "output", "campaign")
 ALL_SECTIONS = (*SECTION_OPTIONS, *BACKEND_SECTIONS, *OTHER_SECTIONS)
@@ -72,6 +73,7 @@ STAGE_INPUTS: dict[str, tuple[str, ...]] = {
     "fill": ("fill",),
     "impact": ("impact", "solver", "gravity"),
     "analysis": ("analysis",),
+    "reaccumulate": ("reaccumulate",),  # optional: runs only with a [reaccumulate] table
 }
 STAGES = tuple(STAGE_INPUTS)
 #: the tables each stage needs (a table left out may only be left out if it has no required key)
@@ -82,6 +84,7 @@ STAGE_TABLES: dict[str, tuple[str, ...]] = {
     "fill": ("fill",),
     "impact": ("impact", "solver", "gravity"),
     "analysis": ("analysis",),
+    "reaccumulate": ("reaccumulate",),
 }
 
 #: deepest nesting of tables and lists a run file may use

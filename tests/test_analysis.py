@@ -468,7 +468,13 @@ def test_campaign_of_four_runs_yields_qstar_with_bracket(tmp_path):
     assert q == sorted(q) and q[0] > 0
     qs = summary["qstar"]
     assert qs["q_star_J_per_kg"] is not None and "Q*_S" in summary["note"]
-    assert qs["q_star_lo_J_per_kg"] <= qs["q_star_J_per_kg"] <= qs["q_star_hi_J_per_kg"]
+    # a cratering impact (Q = 75 J/kg) leaves the target nearly whole; Q*_S is the linear interpolation
+    # between the two members whose M_lr straddles 0.5 (the known-answer series: test_reaccumulate.py)
+    m = [x["m_lr_fraction"] for x in summary["members"]]
+    assert m[0] > 0.9 and m[-1] < 0.5
+    i = next(k for k in range(len(m) - 1) if (m[k] - 0.5) * (m[k + 1] - 0.5) < 0)
+    assert (qs["q_star_lo_J_per_kg"], qs["q_star_hi_J_per_kg"]) == (q[i], q[i + 1])
+    assert qs["q_star_J_per_kg"] == pytest.approx(q[i] + (0.5 - m[i]) * (q[i + 1] - q[i]) / (m[i + 1] - m[i]))
     assert (out / "qs_figures" / "mlr_vs_q.png").exists() and (out / "qs_figures" / "mlr_vs_q.csv").exists()
     for m in summary["members"]:
         assert Archive(m["archive"]).stage_status("analysis")[0]

@@ -31,7 +31,7 @@ class _Plugin:
 
 def test_every_role_has_a_default_backend():
     roles = {r for r, *_ in rubblebridge.backends()}
-    assert roles == {"aggregator", "filler", "solver", "gravity"}
+    assert roles == {"aggregator", "filler", "solver", "gravity", "reaccumulator"}
 
 
 def test_unknown_backend_lists_installed():

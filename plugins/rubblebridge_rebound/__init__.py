@@ -108,3 +108,6 @@ class ReboundAggregator(AggregatorBackend):
 @rubblebridge.hookimpl
 def rubblebridge_add_backends(register):
     register.add_aggregator(ReboundAggregator)
+    from .reaccumulate import ReboundReaccumulator  # the reaccumulate stage (MODEL.md §10)
+
+    register.add_reaccumulator(ReboundReaccumulator)

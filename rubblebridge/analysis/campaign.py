@@ -15,8 +15,11 @@ skipped (resumable). The stages the members share (pebbles .. fill when an
 ``impact.*`` key varies) run once, in ``<output_dir>/_shared.h5md``, whose copy
 seeds each new member archive. Then Q*_D is interpolated where M_lr / M_target crosses
 ``level`` (0.5), written to ``<output_dir>/campaign.json`` and plotted in
-``<output_dir>/<name>_figures/mlr_vs_q.{png,csv}``. Without re-accumulation the
-value is strictly Q*_S; every output says so.
+``<output_dir>/<name>_figures/mlr_vs_q.{png,csv}``. With the ``reaccumulate`` stage on
+(a ``[reaccumulate]`` table) M_lr is ``reaccumulate.m_lr_fraction`` and the value is
+Q*_D proper; Q*_S from the same members' ``analysis.m_lr_fraction`` is reported beside
+it (``qstar_s``). Without re-accumulation the value is strictly Q*_S. Every output
+says which (``kind``, ``m_lr_source``, ``note``).
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from typing import Any, Mapping
 
 from ..errors import InputError, RubbleBridgeError
 from ..options import Options, opt
-from .qstar import QSTAR_NOTE, QStar, q_star
+from .qstar import QStar, q_star
 
 log = logging.getLogger("rubblebridge.analysis.campaign")
 
@@ -95,6 +98,8 @@ class CampaignResult:
     qstar: QStar
     figures: tuple[Path, ...]
     summary_path: Path
+    #: with re-accumulation: Q*_S from the same members' analysis M_lr (None otherwise)
+    qstar_s: QStar | None = None
 
     @property
     def failed(self) -> tuple[MemberResult, ...]:
@@ -158,6 +163,19 @@ class Campaign:
     def member_data(self, m: Member) -> dict:
         return _member_data(self.data, self.options.vary, m.value, f"{self.name}_{m.name}")
 
+    def reaccumulates(self) -> bool:
+        """True when the members run the ``reaccumulate`` stage (Q*_D), False for Q*_S."""
+        t = self.data.get("reaccumulate")
+        return isinstance(t, Mapping) and bool(t.get("enabled", True))
+
+    @property
+    def kind(self) -> str:
+        return "Q*_D" if self.reaccumulates() else "Q*_S"
+
+    @property
+    def last_stage(self) -> str:
+        return "reaccumulate" if self.reaccumulates() else "analysis"
+
 
 def _member_data(data: Mapping[str, Any], vary: str, value: float, name: str) -> dict:
     from .. import runfile
@@ -168,7 +186,8 @@ def _member_data(data: Mapping[str, Any], vary: str, value: float, name: str) ->
 
 
 def _is_complete(cp: Campaign, m: Member) -> dict | None:
-    """The member's summaries when its archive has a complete, up-to-date analysis stage."""
+    """The member's summaries when its archive has a complete, up-to-date last stage
+    (``reaccumulate`` when on, else ``analysis``)."""
     from .. import runfile
     from ..archive import Archive
 
@@ -176,10 +195,10 @@ def _is_complete(cp: Campaign, m: Member) -> dict | None:
     if not a.exists:
         return None
     try:
-        done, have = a.stage_status("analysis")
+        done, have = a.stage_status(cp.last_stage)
         if not done:
             return None
-        want = runfile.parse(cp.member_data(m), base_dir=cp.base_dir).stage_hash("analysis")
+        want = runfile.parse(cp.member_data(m), base_dir=cp.base_dir).stage_hash(cp.last_stage)
         return a.summaries() if have == want else None
     except RubbleBridgeError as e:
         log.warning("campaign member %s: archive unreadable (%s); running it again", m.name, e)
@@ -256,11 +275,13 @@ def _stage_summaries(out: Mapping[str, Any]) -> dict:
     return dict(out.get("stages", out)) if isinstance(out, Mapping) else {}
 
 
-def _pick(summaries: Mapping[str, Any]) -> tuple[float, float]:
+def _pick(summaries: Mapping[str, Any], stage: str = "analysis") -> tuple[float, float]:
+    """(Q J/kg, M_lr / M_target) of a member; M_lr from ``stage``'s summary (``analysis``:
+    the shattered largest remnant, Q*_S; ``reaccumulate``: after re-accumulation, Q*_D)."""
     an = summaries.get("analysis", {}) or {}
     imp = summaries.get("impact", {}) or {}
     q = an.get("q_J_per_kg", imp.get("q_J_per_kg"))
-    f = an.get("m_lr_fraction")
+    f = (summaries.get(stage, {}) or {}).get("m_lr_fraction")
     return (float(q) if q is not None else math.nan, float(f) if f is not None else math.nan)
 
 
@@ -273,7 +294,7 @@ def run_campaign(cp: Campaign, *, progress: bool = False, figures: bool = True) 
     for m in members:
         s = _is_complete(cp, m)
         if s is not None:
-            q, f = _pick(s)
+            q, f = _pick(s, cp.last_stage)
             done[m.index] = MemberResult(m, q, f, True, "", s)
             log.info("campaign member %s: complete in %s, skipped", m.name, m.archive)
         else:
@@ -290,9 +311,9 @@ def run_campaign(cp: Campaign, *, progress: bool = False, figures: bool = True) 
             done[m.index] = MemberResult(m, math.nan, math.nan, False, msg, {})
             return
         s = _stage_summaries(out)
-        q, f = _pick(s)
+        q, f = _pick(s, cp.last_stage)
         done[m.index] = MemberResult(m, q, f, False, "", s)
-        log.info("campaign member %s: Q = %.4g J/kg, M_lr/M_target = %.4f", m.name, q, f)
+        log.info("campaign member %s: Q = %.4g J/kg, M_lr/M_target = %.4f (%s)", m.name, q, f, cp.last_stage)
 
     args = [(cp.member_data(m), str(cp.base_dir), str(m.archive), f"{cp.name}_{m.name}") for m in todo]
     if nproc <= 1:
@@ -314,7 +335,11 @@ def run_campaign(cp: Campaign, *, progress: bool = False, figures: bool = True) 
                 except Exception as e:
                     record(m, err=e)
     results = tuple(done[m.index] for m in members)
-    qs = q_star([r.q_J_per_kg for r in results], [r.m_lr_fraction for r in results], cp.options.level)
+    qs = q_star([r.q_J_per_kg for r in results], [r.m_lr_fraction for r in results], cp.options.level,
+                kind=cp.kind)
+    # with re-accumulation, Q*_S of the same members (their analysis M_lr) beside Q*_D
+    m_sph = [_pick(r.summaries, "analysis")[1] for r in results]
+    qs_s = q_star([r.q_J_per_kg for r in results], m_sph, cp.options.level) if cp.reaccumulates() else None
     paths: list[Path] = []
     if figures:
         from .figures import plot_mlr_vs_q
@@ -326,8 +351,10 @@ def run_campaign(cp: Campaign, *, progress: bool = False, figures: bool = True) 
         except Exception as e:
             log.warning("campaign figure failed: %s: %s", type(e).__name__, e)
     summary = {
-        "campaign": cp.name, "vary": cp.options.vary, "note": QSTAR_NOTE,
+        "campaign": cp.name, "vary": cp.options.vary, "kind": qs.kind, "note": qs.note,
+        "m_lr_source": f"{cp.last_stage}.m_lr_fraction",
         "qstar": _json_safe(qs.summary()),
+        "qstar_s": _json_safe(qs_s.summary()) if qs_s is not None else None,
         "crossings": [_json_safe({"q_J_per_kg": c.q_J_per_kg, "q_erg_per_g": c.q_erg_per_g,
                                   "q_log_interp_J_per_kg": c.q_log_J_per_kg,
                                   "bracket_J_per_kg": [c.q_lo_J_per_kg, c.q_hi_J_per_kg],
@@ -335,15 +362,18 @@ def run_campaign(cp: Campaign, *, progress: bool = False, figures: bool = True) 
                       for c in qs.crossings],
         "members": [_json_safe({"name": r.member.name, "value": r.member.value, "archive": str(r.member.archive),
                                 "q_J_per_kg": r.q_J_per_kg, "q_erg_per_g": r.q_J_per_kg * 1e4,
-                                "m_lr_fraction": r.m_lr_fraction, "skipped": r.skipped, "error": r.error,
-                                "analysis": r.summaries.get("analysis", {})}) for r in results],
+                                "m_lr_fraction": r.m_lr_fraction, "m_lr_fraction_analysis": ms,
+                                "skipped": r.skipped, "error": r.error,
+                                "analysis": r.summaries.get("analysis", {}),
+                                **({"reaccumulate": r.summaries.get("reaccumulate", {})} if cp.reaccumulates()
+                                   else {})}) for r, ms in zip(results, m_sph)],
         "figures": [str(p) for p in paths],
     }
     spath = cp.output_dir / "campaign.json"
     tmp = spath.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(summary, indent=1, default=str))
     os.replace(tmp, spath)
-    return CampaignResult(cp.name, cp.options.vary, results, qs, tuple(paths), spath)
+    return CampaignResult(cp.name, cp.options.vary, results, qs, tuple(paths), spath, qs_s)
 
 
 def _json_safe(obj: Any) -> Any:
@@ -358,22 +388,28 @@ def _json_safe(obj: Any) -> Any:
 
 def report(res: CampaignResult) -> str:
     """Short human report of a campaign."""
-    lines = [f"campaign {res.name}: {len(res.members)} members varying {res.vary} -> {res.summary_path}"]
+    qs = res.qstar
+    lines = [f"campaign {res.name}: {len(res.members)} members varying {res.vary} -> {res.summary_path}",
+             f"  {qs.kind} from " + ("reaccumulate.m_lr_fraction (after re-accumulation)" if qs.kind == "Q*_D"
+                                     else "analysis.m_lr_fraction (no re-accumulation)")]
     for r in res.members:
         state = "skipped (complete)" if r.skipped else (f"FAILED: {r.error}" if r.error else "ran")
         lines.append(f"  {r.member.name:<22} Q = {r.q_J_per_kg:.4g} J/kg ({r.q_J_per_kg * 1e4:.4g} erg/g)  "
                      f"M_lr/M_target = {r.m_lr_fraction:.4f}  [{state}]")
-    qs = res.qstar
     if qs.crossings:
         for c in qs.crossings:
-            lines.append(f"  Q*_D = {c.q_J_per_kg:.4g} J/kg ({c.q_erg_per_g:.4g} erg/g), bracket "
+            lines.append(f"  {qs.kind} = {c.q_J_per_kg:.4g} J/kg ({c.q_erg_per_g:.4g} erg/g), bracket "
                          f"[{c.q_lo_J_per_kg:.4g}, {c.q_hi_J_per_kg:.4g}] J/kg "
                          f"(interpolated in log Q: {c.q_log_J_per_kg:.4g} J/kg)")
         if len(qs.crossings) > 1:
             lines.append(f"  M_lr/M_target is not monotone in Q: {len(qs.crossings)} crossings")
     else:
-        lines.append(f"  Q*_D: not bracketed: {qs.reason}")
-    lines.append("  " + QSTAR_NOTE)
+        lines.append(f"  {qs.kind}: not bracketed: {qs.reason}")
+    s = res.qstar_s
+    if s is not None:
+        lines.append(f"  Q*_S (same members, analysis M_lr) = {s.q_star_J_per_kg:.4g} J/kg, bracket "
+                     f"[{s.q_lo_J_per_kg:.4g}, {s.q_hi_J_per_kg:.4g}] J/kg" + (f" ({s.reason})" if s.reason else ""))
+    lines.append("  " + qs.note)
     for p in res.figures:
         lines.append(f"  figure: {p}")
     return "\n".join(lines)

@@ -4,7 +4,9 @@ Linear interpolation in Q between the two runs bracketing the crossing (the
 value interpolated in log Q is given too, as a check on wide brackets); a
 non-monotone series reports every crossing (sorted by Q). Without a
 re-accumulation stage the largest remnant is the *shattered* one, so the value
-is strictly Q*_S; :data:`QSTAR_NOTE` says so in every output. Q in J/kg
+is strictly Q*_S (``kind = "Q*_S"``; :data:`QSTAR_NOTE` says so in every output);
+from the largest remnant after re-accumulation (``reaccumulate.m_lr_fraction``)
+it is Q*_D proper (``kind = "Q*_D"``, :data:`QSTAR_D_NOTE`). Q in J/kg
 (erg/g = 1e4 J/kg).
 """
 
@@ -21,6 +23,9 @@ log = logging.getLogger("rubblebridge.analysis.qstar")
 
 QSTAR_NOTE = ("Q*_D from the largest remnant without re-accumulation: strictly this is Q*_S "
               "(the shattering threshold); a re-accumulation stage is needed for a true Q*_D.")
+QSTAR_D_NOTE = ("Q*_D from the largest remnant after gravitational re-accumulation of the fragments "
+                "(reaccumulate.m_lr_fraction): the catastrophic disruption threshold proper.")
+KINDS = {"Q*_S": QSTAR_NOTE, "Q*_D": QSTAR_D_NOTE}
 
 
 @dataclass(frozen=True)
@@ -45,7 +50,8 @@ class Crossing:
 @dataclass(frozen=True)
 class QStar:
     """crossings (sorted by Q); q_star_J_per_kg: the first (lowest-Q) crossing or NaN;
-    monotone: the series crosses once; reason: why there is none ('' otherwise); note: QSTAR_NOTE."""
+    monotone: the series crosses once; reason: why there is none ('' otherwise); note: QSTAR_NOTE;
+    kind: "Q*_S" (shattered largest remnant) or "Q*_D" (after re-accumulation, note QSTAR_D_NOTE)."""
 
     crossings: tuple[Crossing, ...]
     q_star_J_per_kg: float
@@ -54,6 +60,7 @@ class QStar:
     level: float
     reason: str = ""
     note: str = QSTAR_NOTE
+    kind: str = "Q*_S"
 
     @property
     def q_star_erg_per_g(self) -> float:
@@ -67,20 +74,24 @@ class QStar:
                "q_star_log_interp_J_per_kg": self.crossings[0].q_log_J_per_kg if self.crossings else float("nan"),
                "n_crossings": len(self.crossings), "level_m_lr_fraction": self.level,
                "crossings_J_per_kg": [c.q_J_per_kg for c in self.crossings],
-               "note": self.note}
+               "kind": self.kind, "note": self.note}
         if self.reason:
             out["reason"] = self.reason
         return out
 
 
-def q_star(q: np.ndarray, m_lr_fraction: np.ndarray, level: float = 0.5) -> QStar:
+def q_star(q: np.ndarray, m_lr_fraction: np.ndarray, level: float = 0.5, kind: str = "Q*_S") -> QStar:
     """Crossings of ``m_lr_fraction`` through ``level`` as a function of Q (J/kg).
+    ``kind``: "Q*_S" (M_lr of the impact) or "Q*_D" (M_lr after re-accumulation); it sets the note.
 
     Runs at equal Q are averaged. Fewer than 2 distinct Q values, or no crossing,
     give NaN with the reason (e.g. 'all runs above 0.5: Q*_D > max Q').
     """
     q = np.asarray(q, float).ravel()
     f = np.asarray(m_lr_fraction, float).ravel()
+    if kind not in KINDS:
+        raise InputError(f"q_star: kind = {kind!r}: must be one of {', '.join(KINDS)}")
+    tag = {"note": KINDS[kind], "kind": kind}
     if q.shape != f.shape:
         raise InputError(f"q_star: {q.size} Q values but {f.size} M_lr fractions")
     ok = np.isfinite(q) & np.isfinite(f)
@@ -93,7 +104,7 @@ def q_star(q: np.ndarray, m_lr_fraction: np.ndarray, level: float = 0.5) -> QSta
         log.info("q_star: runs at equal Q averaged (%d runs -> %d values)", q.size, uq.size)
     nan = float("nan")
     if uq.size < 2:
-        return QStar((), nan, nan, nan, level, f"need runs at >= 2 distinct Q values, got {uq.size}")
+        return QStar((), nan, nan, nan, level, f"need runs at >= 2 distinct Q values, got {uq.size}", **tag)
     d = uf - level
     cr: list[Crossing] = []
     for i in range(uq.size):
@@ -113,11 +124,11 @@ def q_star(q: np.ndarray, m_lr_fraction: np.ndarray, level: float = 0.5) -> QSta
         if (d > 0).all():
             reason = (f"all runs have M_lr/M_target > {level}: Q*_D > {uq[-1]:.4g} J/kg "
                       f"({uq[-1] * 1e4:.4g} erg/g), the largest Q run")
-            return QStar((), nan, float(uq[-1]), nan, level, reason)
+            return QStar((), nan, float(uq[-1]), nan, level, reason, **tag)
         reason = (f"all runs have M_lr/M_target < {level}: Q*_D < {uq[0]:.4g} J/kg "
                   f"({uq[0] * 1e4:.4g} erg/g), the smallest Q run")
-        return QStar((), nan, nan, float(uq[0]), level, reason)
+        return QStar((), nan, nan, float(uq[0]), level, reason, **tag)
     if len(cr) > 1:
         log.warning("q_star: M_lr/M_target is not monotone in Q; %d crossings of %g reported", len(cr), level)
     c0 = cr[0]
-    return QStar(tuple(cr), c0.q_J_per_kg, c0.q_lo_J_per_kg, c0.q_hi_J_per_kg, level)
+    return QStar(tuple(cr), c0.q_J_per_kg, c0.q_lo_J_per_kg, c0.q_hi_J_per_kg, level, **tag)
