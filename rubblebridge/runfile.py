@@ -358,6 +358,7 @@ def parse(data: Mapping[str, Any], *, base_dir: str | Path = ".", text: str = ""
     absent: dict[str, str] = {}   # table left out whose defaults do not make a valid table -> why
     from .plugins import get_registry
 
+    _check_edits(tables.get("shape", {}).get("edits"))
     wanted = set(sections) if sections is not None else None
     for section in SECTION_OPTIONS:
         if wanted is not None and section not in wanted:
@@ -403,6 +404,18 @@ def parse(data: Mapping[str, Any], *, base_dir: str | Path = ".", text: str = ""
     return RunConfig(seed=seed, name=run_name, base_dir=Path(base_dir), text=text, tables=tables,
                      options=options, backends=backends, material=material, path=path,
                      stages=stages, missing=missing)
+
+
+def _check_edits(edits: Any) -> None:
+    """``shape.edits``: a list of tables, each with a string ``type`` (looked up by name)."""
+    if edits is None:
+        return
+    if not isinstance(edits, (list, tuple)):
+        raise InputError(f"shape.edits = {show(edits)}: must be a list of edit tables "
+                         "[{type = 'crater_fill' | 'level', ...}]")
+    for i, e in enumerate(edits):
+        if isinstance(e, Mapping) and not isinstance(e.get("type", ""), str):
+            raise InputError(f"shape.edits[{i}].type = {show(e['type'])}: must be 'crater_fill' or 'level'")
 
 
 def _runnable(absent: Mapping[str, str], off: Any = ()) -> tuple[tuple[str, ...], dict[str, str]]:

@@ -56,3 +56,47 @@ def test_backend_key_is_reserved():
 def test_describe_documents_fields():
     rows = {r["key"]: r for r in Demo.describe()}
     assert rows["theta"]["range"] == "> 0.0 and <= 2.0" and rows["theta"]["doc"] == "opening angle"
+
+
+@dataclass(frozen=True)
+class Physical(Options):
+    speed: float = opt(1.0, gt=0.0, unit="m/s")
+    length: float = opt(1.0, ge=0.0, unit="m")
+    count: int = opt(1, ge=1)
+
+
+@pytest.mark.parametrize("table, match", [
+    ({"count": 2**63}, r"^sec\.count = 9223372036854775808: must be a 64-bit integer \(\|n\| < 2\*\*63\)$"),
+    ({"count": -(2**63) - 1}, r"must be a 64-bit integer"),
+    ({"speed": 10**400}, r"^sec\.speed = <integer of ~401 digits>: must be a finite number \(\|x\| < 1\.8e308\)$"),
+    ({"speed": 3e8}, r"^sec\.speed = 300000000\.0: must be > 0\.0 and below the speed of light c = 299792458 m/s"),
+    ({"length": 1e9}, r"^sec\.length = 1000000000\.0: must be >= 0\.0 and 0 or between 1e-6 m and 1e8 m"),
+    ({"length": 1e-9}, r"between 1e-6 m and 1e8 m"),
+    ({"speed": "v" * 20000}, r"^sec\.speed = 'v+\.\.\.v+': must be a number$"),
+    ({"speed": [[[[[1.0]]]]]}, r"^sec\.speed = \[\[\[\.\.\.\]\]\]: must be a number$"),
+    ({"k" * 5000: 1}, r"^sec\.'k+\.\.\.k+': unknown key; valid keys are: count, length, speed$"),
+])
+def test_hostile_values(table, match):
+    with pytest.raises(InputError, match=match) as e:
+        Physical.from_mapping(table, where="sec")
+    assert len(str(e.value)) <= 300
+
+
+def test_plausible_values_pass():
+    p = Physical.from_mapping({"speed": 299792457.0, "length": 0.0, "count": 2**63 - 1})
+    assert p.speed == 299792457.0 and p.length == 0.0
+    assert Physical.from_mapping({"length": 99_999_999.0}).length == 99_999_999.0
+
+
+def test_messages_are_capped():
+    e = InputError("k = " + "x" * 1000 + ": must be short")
+    assert len(str(e)) == 300 and str(e).startswith("k = xxx") and str(e).endswith(": must be short")
+
+
+def test_prefix_not_doubled():
+    from rubblebridge.options import _prefixed
+
+    assert _prefixed("impact: give both lon_deg and lat_deg", "impact", set()) == "impact: give both lon_deg and lat_deg"
+    assert _prefixed("edit: give both", "shape.edits[0]", {"radius"}) == "shape.edits[0]: give both"
+    assert _prefixed("radius = -1: must be > 0", "shape.edits[0]", {"radius"}) == "shape.edits[0].radius = -1: must be > 0"
+    assert _prefixed("impact.speed = 1: x", "impact", {"speed"}) == "impact.speed = 1: x"

@@ -184,3 +184,160 @@ def test_cli_usage_error_exits_2():
     assert res.returncode == 2 and "Traceback" not in res.stderr
     res = _cli("run", str(QUICK), "--until", "nonsense")
     assert res.returncode == 2 and "invalid choice" in res.stderr
+
+
+# --------------------------------------------------------------------------- hostile values (issue 16)
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"impact__speed": 10**400}, r"^impact\.speed = <integer of ~401 digits>: must be a 64-bit integer"),
+    ({"pebbles__n": 2**63}, r"^pebbles\.n = 9223372036854775808: must be a 64-bit integer"),
+    ({"pebbles__n": 2**40}, r"^pebbles\.n = 1099511627776: gives ~1\.1e\+12 pebbles, more than 2\*\*31 - 1"),
+    ({"impact__speed": 299792458.0}, r"^impact\.speed = 299792458\.0: must be > 0\.0 and below the speed of light"),
+    ({"pebbles__v_min": 3e8}, r"^pebbles\.v_min = 300000000\.0: .*speed of light"),
+    ({"shape__radius": 1e308}, r"^shape\.radius = 1e\+308: must be > 0\.0 and between 1e-6 m and 1e8 m"),
+    ({"fill__dx": 1e-3}, r"^fill\.dx = 0\.001 m with shape\.radius = 30 m: gives ~7\.9\de\+13 particles"),
+    ({"impact__radius": 1.0}, r"^impact\.radius = 1 m: must be >= the lattice spacing fill\.dx = 1\.5 m"),
+    ({"material__name": ["olivine"]}, r"^material\.name = \['olivine'\]: must be a string"),
+    ({"material__C1": 10**400}, r"^material\.C1 = <integer of ~401 digits>: must be a 64-bit integer"),
+    ({"material__shear_modulus": 1e300}, r"^material: sound speed .* must be below the speed of light"),
+    ({"fill__backend": ["lattice"]}, r"^fill\.backend = \['lattice'\]: must be the name of a filler backend"),
+    ({"fill__profile": ["solid-inside"]}, r"^fill\.profile = \['solid-inside'\]: must be"),
+    ({"impact__lat_deg": 3.0}, r"^impact: give both lon_deg and lat_deg"),   # not "impact.impact:"
+    ({"impact__direction": [1.0, 2.0]}, r"^impact\.direction = \[1\.0, 2\.0\]: must have 3 entries"),
+    ({"excise__forced_pebble": {"radius": 1.0, "lon_deg": 1.0}}, r"^excise\.forced_pebble: give both"),
+    ({"shape__edits": [{"type": ["level"], "radius": 3.0}]}, r"^shape\.edits\[0\]\.type = \['level'\]: must be"),
+    ({"impact__speed": "x" * 20000}, r"^impact\.speed = 'x{30,}\.\.\.x+': longer than 4096 characters$"),
+    ({"name": "a/b"}, r"^name = 'a/b': must be a non-empty string"),
+    ({"seed": 2**70}, r"^seed = 1180591620717411303424: must be a 64-bit integer"),
+])
+def test_hostile_values_are_named(changes, match):
+    with pytest.raises(InputError, match=match) as e:
+        parse(_with(**changes))
+    assert len(str(e.value)) <= 300
+
+
+def test_nesting_and_long_keys_are_named():
+    deep = 1
+    for _ in range(500):
+        deep = [deep]
+    with pytest.raises(InputError, match=r"^impact\.speed: nested deeper than 16"):
+        parse(_with(impact__speed=deep))
+    with pytest.raises(InputError, match=r"^'pebbles\.kkk.*': key longer than 100 characters"):
+        parse(_with(**{"pebbles__" + "k" * 20000: 1}))
+
+
+def test_speed_just_below_c_is_accepted_by_the_options():
+    """The limit is c itself (the options bound, not a rounder number): 1 m/s below c passes
+    the option check (the run may still be refused for other reasons, not this key)."""
+    from rubblebridge.projectile import ImpactOptions
+
+    assert ImpactOptions.from_mapping({"radius": 3.0, "speed": 299792457.0}).speed == 299792457.0
+    with pytest.raises(InputError, match="speed of light"):
+        ImpactOptions.from_mapping({"radius": 3.0, "speed": 299792458.0}, where="impact")
+
+
+def test_particle_count_against_memory(monkeypatch):
+    """The count check uses the machine's memory: 2.35e4 particles of the quickstart need
+    ~46 MiB at 2 KiB each, refused on a machine of 32 MiB, accepted here."""
+    d = _with(excise__n_estimate=1000)
+    parse(d)
+    monkeypatch.setattr(runfile, "_physical_memory", lambda: 32 * 2**20)
+    with pytest.raises(InputError, match=r"^fill\.dx = 1\.5 m with shape\.radius = 30 m: gives ~2\.\d+e\+04 "
+                                         r"particles .* more than this machine's 0\.0312 GiB"):
+        parse(d)
+
+
+def test_left_out_tables_give_the_stages_it_can_run():
+    d = {"seed": 1, "pebbles": dict(BASE["pebbles"])}
+    cfg = parse(d)
+    assert cfg.stages == ("pebbles", "aggregate")
+    assert list(cfg.missing) == ["excise"] and "[shape]" in cfg.missing["excise"]
+    cfg = parse({k: v for k, v in BASE.items() if k not in ("impact", "solver", "gravity", "analysis")})
+    assert cfg.stages == ("pebbles", "aggregate", "excise", "fill")
+    assert cfg.blocked("fill") is None and cfg.blocked()[0] == "impact"
+    assert parse(BASE).stages[-2:] == ("impact", "analysis") and parse(BASE).missing == {}
+    with pytest.raises(InputError, match=r"impact\.speed = -1\.0"):   # a table given is validated in full
+        parse({**d, "impact": {"radius": 1.0, "speed": -1.0}})
+
+
+def test_check_loads_the_shape_and_checks_paths(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    garbage = tmp_path / "garbage.obj"
+    garbage.write_text("this is not a mesh\n")
+    d = _with(shape={"kind": "mesh", "path": str(garbage), "units": "m"})
+    cfg = parse(d)  # the file exists and has a mesh extension: parse alone cannot tell
+    with pytest.raises(InputError, match=r"^shape\.path = '.*garbage\.obj'"):
+        runfile.check(cfg)
+    with pytest.raises(InputError, match=r"^shape\.path = '.*README\.md': unknown mesh format '\.md'"):
+        parse(_with(shape={"kind": "mesh", "path": str(INPUTS.parent / "README.md")}))
+    with pytest.raises(InputError, match=r"^shape\.path = 'x{30,}\.\.\..*': longer than 4096"):
+        parse(_with(shape={"kind": "mesh", "path": "x" * 5000 + ".obj"}))
+    with pytest.raises(InputError, match=r"^shape\.path = 'x+\.\.\.x+\.obj': path too long"):
+        parse(_with(shape={"kind": "mesh", "path": "x" * 300 + ".obj"}))
+    for bad, match in [("/", "must name an archive file, not a folder"), (str(tmp_path), "is an existing folder")]:
+        with pytest.raises(InputError, match=rf"^output\.path = '.*': {match}"):
+            runfile.check(parse(_with(output={"path": bad})))
+    with pytest.raises(InputError, match=r"^analysis\.gravity_backend = 'bogus': must be an installed gravity "
+                                         r"backend or 'none'; installed: .*kdtree"):
+        runfile.check(parse(_with(analysis__gravity_backend="bogus")))
+    runfile.check(parse(_with(analysis__gravity_backend="none")))
+    with pytest.raises(InputError, match=r"^campaign\.processes = 0: must be >= 1"):
+        runfile.check(parse(_with(campaign={"vary": "impact.speed", "values": [1e3, 2e3], "processes": 0})),
+                      campaign=True)
+    with pytest.raises(InputError, match=r"^campaign member impact\.speed = 400000000\.0: "
+                                         r"impact\.speed = 400000000\.0: .*speed of light"):
+        runfile.check(parse(_with(campaign={"vary": "impact.speed", "values": [1e3, 4e8]})), campaign=True)
+
+
+@pytest.mark.parametrize("text, key, value", [
+    ("impact.speed=3e3", "impact.speed", 3000.0), ("solver.backend=reference", "solver.backend", "reference"),
+    ("impact.direction=[0, 1, 0]", "impact.direction", [0, 1, 0]), ("output.figures=false", "output.figures", False),
+    ('name="a b"', "name", "a b"), ("pebbles.n=100", "pebbles.n", 100),
+])
+def test_parse_override(text, key, value):
+    assert runfile.parse_override(text) == (key, value)
+
+
+def test_parse_override_refuses_bad_keys():
+    for bad in ("impact.speed", "=3", "impact..speed=3", "a b=1"):
+        with pytest.raises(InputError, match=r"^--set .*: must be KEY=VALUE"):
+            runfile.parse_override(bad)
+
+
+def test_cli_set_overrides_and_stages(tmp_path):
+    res = _cli("validate", str(QUICK), "--set", "impact.speed=4e8")
+    assert res.returncode == 2 and "impact.speed = 400000000.0" in res.stderr and "speed of light" in res.stderr
+    res = _cli("validate", str(QUICK), "--set", "impact.speed=2000", "--set", "solver.backend=reference")
+    assert res.returncode == 0 and "solver=reference" in res.stdout, res.stderr
+    assert "stages it can run: pebbles, aggregate, excise, fill, impact, analysis" in res.stdout
+    p = tmp_path / "pile.toml"
+    p.write_text("seed = 1\n[pebbles]\nn = 20\nalpha = 2.5\nr_min = 1.0\nr_max = 2.0\n")
+    res = _cli("validate", str(p))
+    assert res.returncode == 0 and "stages it can run: pebbles, aggregate; not excise: the run file has no [shape]" \
+        in res.stdout, res.stdout + res.stderr
+    res = _cli("run", str(p), "--until", "fill", "-o", str(tmp_path / "x.h5md"))
+    assert res.returncode == 2 and "stage excise: the run file has no [shape] table" in res.stderr
+    assert not (tmp_path / "x.h5md").exists()   # refused before anything ran
+
+
+def test_cli_info_on_a_non_hdf5_file_exits_2(tmp_path):
+    p = tmp_path / "notes.h5md"
+    p.write_text("not an archive\n")
+    res = _cli("info", str(p))
+    assert res.returncode == 2 and "not an HDF5 file" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_read_toml_encodings(tmp_path):
+    p = tmp_path / "r.toml"
+    p.write_bytes(b"\xef\xbb\xbf" + QUICK.read_bytes())   # a byte-order mark is fine
+    assert runfile.load(p).seed == BASE["seed"]
+    p.write_bytes(QUICK.read_bytes().replace(b"[fill]\n", b"[fill]\n\xff"))
+    with pytest.raises(InputError, match=r"line \d+ \(\[fill\]\): not UTF-8 text \(byte 0xff"):
+        runfile.load(p)
+    p.write_text("seed = " + "9" * 4400 + "\n")
+    with pytest.raises(InputError, match=r"line 1 \(seed\): an integer of more than 4300 digits"):
+        runfile.load(p)
+    p.write_text("[impact]\nspeed = " + "{a = " * 600 + "1" + "}" * 600 + "\n")
+    with pytest.raises(InputError, match=r"line 2 \(impact\.speed\): nested deeper than 16"):
+        runfile.load(p)
