@@ -81,7 +81,7 @@ FORMAT = "rubblebridge-archive-2"
 POSITION_UNIT, POSITION_SCALE = "nm", 1e9  # stored = metres * POSITION_SCALE
 TRAJECTORY_STAGE = "impact"  #: the stage whose output includes /particles and /observables
 
-CRC, MEMBERS, ROW_CRC = "__crc32__", "__members__", "__row_crc32__"
+CRC, MEMBERS, ROW_CRC, ROW_DATA_CRC = "__crc32__", "__members__", "__row_crc32__", "__data_crc32__"
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 _SNAP_RE = re.compile(r"^s(\d+)\.h5$")
 
@@ -723,6 +723,7 @@ class Archive:
                 arr = np.ascontiguousarray(value, dtype=np.float64)[None]
                 ds = g.create_dataset(name, data=arr, chunks=arr.shape, fletcher32=True)
                 ds.attrs["unit"] = unit
+                ds.attrs[ROW_DATA_CRC] = np.int64(_data_crc(arr))  # becomes the row's CRC when packed
                 _seal_dataset(ds, arr)
             _seal_group(g)
         _fsync_file(tmp)
@@ -770,11 +771,20 @@ class Archive:
                 _check_group(s, str(snap_file))
                 steps[k], times[k] = int(s.attrs["step"]), float(s.attrs["time"])
                 for name, g in groups.items():
-                    if name in s:
-                        v = _read_checked(s[name], str(snap_file))[0]
+                    dst = g["value"]
+                    src = s.get(name)
+                    if src is not None and ROW_DATA_CRC in src.attrs and src.chunks == (1, *dst.shape[1:]):
+                        # the stored chunk as it is (Fletcher32 included): no decoding, no re-encoding;
+                        # a row changed since it was written keeps its old CRC, so reads still catch it
+                        mask, raw = src.id.read_direct_chunk((0,) * src.ndim)
+                        dst.id.write_direct_chunk((k,) + (0,) * (src.ndim - 1), raw, mask)
+                        crcs[name][k] = int(src.attrs[ROW_DATA_CRC])
+                        continue
+                    if src is not None:
+                        v = _read_checked(src, str(snap_file))[0]
                     else:  # a field the first snapshot had and this one lacks
-                        v = np.full(g["value"].shape[1:], np.nan)
-                    g["value"][k] = v
+                        v = np.full(dst.shape[1:], np.nan)
+                    dst[k] = v
                     crcs[name][k] = _data_crc(np.asarray(v, np.float64))
         for name, g in groups.items():
             g["step"][...] = steps

@@ -144,7 +144,6 @@ def test_sigkill_during_write_leaves_readable_archive(tmp_path):
         assert last.step == n - 1
         np.testing.assert_allclose(last.position - a.snapshot(0).position, last.step, rtol=0, atol=1e-9)
         path.unlink()
-    print("killed while live (True) or after packing (False):", layouts)
 
 
 def test_packed_trajectory_is_one_file_read_by_mdanalysis(tmp_path):
@@ -233,4 +232,4 @@ def test_sigkill_while_packing_leaves_every_snapshot(tmp_path):
         assert a.n_snapshots() == 6 and not a.snapshot_dir.exists()
         np.testing.assert_allclose(a.snapshot(-1).position - a.snapshot(0).position, 5.0, atol=1e-9)
         path.unlink()
-    print("killed while live (True) or after packing (False):", layouts)
+    assert any(layouts)  # at least one kill landed before the packed file was committed
