@@ -313,5 +313,9 @@ class SolverConformance(_Base):
                            snapshot_sink=again.append)
         self.make().run(setup, None, ctx)
         assert again and again[-1].time == snaps[-1].time
-        np.testing.assert_allclose(again[-1].position, snaps[-1].position, rtol=1e-12, atol=0)
-        np.testing.assert_allclose(again[-1].velocity, snaps[-1].velocity, rtol=1e-12, atol=1e-300)
+        # it continued from the snapshot: nothing before it was computed again
+        assert min(s.time for s in again) >= snaps[-2].time, [s.time for s in again]
+        # round-off of a restarted sum: relative to the body's size and fastest speed
+        x, v = snaps[-1].position, snaps[-1].velocity
+        np.testing.assert_allclose(again[-1].position, x, rtol=0, atol=1e-12 * float(np.abs(x).max()))
+        np.testing.assert_allclose(again[-1].velocity, v, rtol=0, atol=1e-12 * float(np.abs(v).max()))

@@ -72,3 +72,15 @@ def test_direct_without_numba_is_unavailable_not_broken():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout
     assert "direct: False numba" in out, out
     assert "rubblebridge_direct" not in out.split("direct:")[0], out
+
+
+def test_solver_resume_base_with_the_reference_solver(tmp_path):
+    """The opt-in solver resume test of the bases, run on a solver that resumes (reference)."""
+    from rubblebridge.testing import SolverConformance
+
+    class ReferenceResume(SolverConformance):
+        backend_name = "reference"
+        options = {"t_end": 3e-4, "n_snapshots": 2}
+        resumable = True
+
+    ReferenceResume().test_resume_from_snapshot(tmp_path)
