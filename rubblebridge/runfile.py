@@ -670,6 +670,9 @@ def _load_shape(opts: Any, base_dir: Path):
         return load_shape(opts, base_dir)
     except InputError as e:
         msg = str(e)
+        for p in sorted({str(opts.path), str(Path(base_dir) / str(opts.path))}, key=len, reverse=True):
+            if msg.startswith(p + ": "):  # the reader names the file: say it once, as the key
+                msg = msg[len(p) + 2:]
         raise InputError(msg if msg.startswith("shape") else f"shape.path = {show(opts.path)}: {msg}") from None
     except (OSError, ValueError, TypeError, IndexError, KeyError, MemoryError) as e:
         raise InputError(f"shape.path = {show(opts.path)}: not a readable mesh ({type(e).__name__}: "

@@ -2,6 +2,7 @@
 the CLI exits 2 with one line and no traceback. Property-based: nothing crashes."""
 
 import copy
+import re
 import subprocess
 import sys
 import tomllib
@@ -165,8 +166,6 @@ def test_cli_validate_exits_2_with_one_line(tmp_path, content, match):
 
 
 def _replace_table(text, snippet):
-    import re
-
     if snippet.startswith("["):
         name = snippet[1:snippet.index("]")]
         text = re.sub(rf"^\[{re.escape(name)}\][^\[]*", "", text, flags=re.M)
@@ -341,3 +340,20 @@ def test_read_toml_encodings(tmp_path):
     p.write_text("[impact]\nspeed = " + "{a = " * 600 + "1" + "}" * 600 + "\n")
     with pytest.raises(InputError, match=r"line 2 \(impact\.speed\): nested deeper than 16"):
         runfile.load(p)
+
+
+def test_cli_run_reports_a_bad_mesh_before_anything_runs(tmp_path):
+    garbage = tmp_path / "garbage.obj"
+    garbage.write_text("v 0 0 0\nf 1 2 3\n")   # an .obj that is not a closed mesh
+    out = tmp_path / "r.h5md"
+    res = _cli("run", str(QUICK), "-o", str(out), "--set", "shape.radius=[]")
+    assert res.returncode == 2 and "shape.radius = []: must be a number" in res.stderr, res.stderr  # TOML value
+    text = re.sub(r'kind = "sphere"\nradius = 30\.0[^\n]*', f'kind = "mesh"\npath = "{garbage}"\nunits = "m"',
+                  QUICK.read_text())
+    assert str(garbage) in text
+    p = tmp_path / "mesh.toml"
+    p.write_text(text)
+    res = _cli("run", str(p), "-o", str(out), "--no-progress")
+    assert res.returncode == 2 and res.stderr.strip().splitlines()[-1].startswith(
+        f"rubblebridge: error: shape.path = '{garbage}'"), res.stderr
+    assert not out.exists()   # reported before the aggregation (nothing written)
