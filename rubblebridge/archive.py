@@ -146,6 +146,9 @@ def _seal_dataset(d: h5py.Dataset, data: np.ndarray | None = None) -> None:
 def _stored_crc(obj: h5py.HLObject, where: str) -> int:
     c = obj.attrs.get(CRC)
     if c is None:
+        if _plain(obj.file.attrs.get("format", "")) == "rubblebridge-archive-1":
+            raise ArchiveError(f"{where}: written by an older rubblebridge (archive format 1, no checksums); "
+                               "recompute it with 'rubblebridge run'")
         raise ArchiveError(f"{where}: {obj.name} carries no checksum (damaged or not written by rubblebridge)")
     return int(np.asarray(c).ravel()[0]) if np.ndim(c) else int(c)
 

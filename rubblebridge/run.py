@@ -296,7 +296,13 @@ class Run:
     def _write_provenance(self) -> None:
         overrides = json.dumps(self.config.overrides, sort_keys=True, default=str)
         if self.archive.exists:
-            prov = self.archive.provenance()
+            try:
+                prov = self.archive.provenance()
+            except ArchiveError as e:  # damaged provenance attributes: written again below
+                if not self.archive.has_hdf5_signature():
+                    raise
+                log.warning("%s; writing the provenance again", e)
+                prov = {}
             if prov.get("run_file") == self.config.text and prov.get("overrides", "{}") == overrides:
                 return
         self.archive.write_provenance(run_file=self.config.text, overrides=overrides, seed=self.config.seed,

@@ -200,3 +200,15 @@ def test_from_over_a_damaged_stage_is_exit_1(original, copy, capsys):
         Run.from_toml(TINY, output=copy, progress=False).execute(from_stage="impact")
     code, out, err = _cli(capsys, "run", str(TINY), "-o", str(copy), "--from", "impact", "--no-progress")
     assert code == 1 and "run without --from to recompute it" in err
+
+
+def test_flipped_provenance_is_rewritten_by_run(original, copy, caplog):
+    text = TINY.read_text()
+    with h5py.File(copy, "r+") as f:  # the stored run file changed outside rubblebridge
+        f.attrs["run_file"] = text.replace("seed = 7", "seed = 8")
+    with pytest.raises(ArchiveError, match="attribute checksum mismatch"):
+        Archive(copy).provenance()
+    s = _rerun(copy, caplog)
+    assert "writing the provenance again" in caplog.text
+    assert Archive(copy).provenance()["run_file"] == text
+    assert s["analysis"]["wall_time_s"] == original[1]["analysis"]["wall_time_s"]  # the stages were sound
