@@ -21,6 +21,8 @@ log = logging.getLogger("rubblebridge")
 #: commands implemented elsewhere: name -> (module, configure function, main function, help)
 EXTERNAL_COMMANDS: dict[str, tuple[str, str, str, str]] = {
     "verify": ("rubblebridge.verify.cli", "configure", "main", "run the verification suite on an engine"),
+    "crossval": ("rubblebridge.verify.crossval", "configure", "main",
+                 "every verification problem and a small impact on every engine: report (Markdown, PNG, CSV)"),
     "analyse": ("rubblebridge.analysis.cli", "configure_analyse", "main_analyse",
                 "analyse an impact archive (fragments, M_lr, bound/unbound, figures)"),
     "campaign": ("rubblebridge.analysis.cli", "configure_campaign", "main_campaign",
@@ -115,7 +117,7 @@ def _cmd_backends(args) -> int:
     from .plugins import get_registry
 
     reg = get_registry()
-    rows = [(i.role, i.name, "yes" if i.available else f"no (missing {i.missing})", i.plugin) for i in reg.infos()]
+    rows = [(i.role, i.name, "yes" if i.available else f"no ({i.why})", i.plugin) for i in reg.infos()]
     if args.json:
         print(json.dumps([{"role": r, "name": n, "available": a == "yes", "plugin": p} for r, n, a, p in rows]))
         return 0

@@ -5,9 +5,11 @@ and the wave speed at h = dx.
 pebbles of radius 2-5 dx, "solid inside" profile, bulk porosity 0.30, seed 3) filled
 by the ``lattice`` filler at h = dx. The body gets the linear velocity field
 v = -eps_dot (x - x_c) e_x. The material is a kinematic probe: von Mises plastic with
-zero yield stress (S returns to 0 every step, so the plastic-strain increment is the
-whole elastic trial, d eps_p = (2/3) |d_xx| dt for an exact strain rate) and a bulk
-modulus so small (C1 = 1 m/s) that no force changes the velocity field. The plastic
+a yield stress of 1 mPa (S returns to ~0 every step, so the plastic-strain increment is
+the whole elastic trial, d eps_p = (2/3) |d_xx| dt for an exact strain rate, to
+Y / (2 G eps) = 2.5e-7 with G = 1 MPa), a bulk modulus so small (C1 = 1 m/s) and no
+artificial viscosity (alpha = beta = 0), so that no force changes the velocity field
+(stresses <= 10 Pa, velocity change < 1e-6 of eps_dot h). The plastic
 strain of each particle therefore measures its strain-rate operator on a linear
 field: eps_p / ((2/3) eps) = 1 where sum_j V_j (x_j - x_i) (x) grad W_ij = I (the
 corrected gradient reproduces a linear field exactly), ~0.8 at the median and ~0.6
@@ -28,7 +30,7 @@ import logging
 import numpy as np
 
 from ..model import OLIVINE, ImpactSetup, Material
-from .base import Problem, register
+from .base import Problem, Unsupported, register
 from .problems import ElasticWaveProblem
 
 
@@ -69,7 +71,7 @@ class PorousGradientProblem(Problem):
 
     def material(self) -> Material:
         return dataclasses.replace(OLIVINE, name="kinematic-probe", eos="linear", strength="linear-plastic",
-                                   yield_stress=0.0, C1=1.0, shear_modulus=1e3)
+                                   yield_stress=1e-3, C1=1.0, shear_modulus=1e6)
 
     def setup(self, engine):
         mat = self.physics(self.material())
@@ -84,7 +86,7 @@ class PorousGradientProblem(Problem):
         s = ImpactSetup(body=body, materials=(mat,), impact_point=np.zeros(3), impact_velocity=np.zeros(3),
                         target_mass=float(body.total_mass), projectile_mass=0.0, q_J_per_kg=0.0)
         t_end = (1.0 - np.exp(-self.eps_target)) / self.eps_dot
-        return s, {"t_end": t_end, "n_snapshots": 4}, None
+        return s, {"t_end": t_end, "n_snapshots": 4, "alpha": 0.0, "beta": 0.0}, None
 
     def evaluate(self, snapshots, result, setup):
         last = snapshots[-1]
@@ -93,8 +95,7 @@ class PorousGradientProblem(Problem):
         inner = r < self.radius - 2.0 * self.dx
         eps = -np.log(1.0 - self.eps_dot * last.time)
         if last.plastic_strain is None:
-            return [self.record("strain_rate_ratio_median", np.nan, 1.0, self.tol,
-                                note="engine records no plastic strain")]
+            raise Unsupported(f"{self.name}: the engine records no plastic strain (the strain-rate probe)")
         ratio = last.plastic_strain[inner] / (2.0 / 3.0 * eps)
         self.artifacts = {"kind": "porous", "ratio": ratio, "porosity": self.realised_porosity}
         q10, q50 = np.percentile(ratio, [10, 50])

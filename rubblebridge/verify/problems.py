@@ -20,7 +20,11 @@ from ..physics import kernel as kern
 from .base import Problem, Record, Unsupported, register
 
 H_OVER_DX = 1.3
-COLUMN_WIDTH = 6  # lattice sites across the periodic y and z directions (> 2 (2h + skin) / dx)
+#: lattice sites across the periodic y and z directions: > 2 (2h + skin) / dx for SPH and
+#: > 2 (horizon + skin) / dx = 7.2 for PERI (horizon 3 dx), so every engine runs the columns
+COLUMN_WIDTH = 8
+#: the piston columns (planar shocks: no engine without an EOS runs them) stay at 6
+SHOCK_WIDTH = 6
 
 
 # --------------------------------------------------------------------------- builders
@@ -132,7 +136,7 @@ class ElasticWaveProblem(Problem):
 
     name = "elastic_wave"
     description = "1-D longitudinal wave speed vs sqrt((K + 4G/3)/rho)"
-    nx, dx, amplitude, sigma_dx = 240, 1.0, 1.0, 8.0
+    nx, dx, amplitude, sigma_dx = 160, 1.0, 1.0, 8.0
     travel = 0.3  # fraction of the column length each pulse travels
     tol = 0.02
     width, h_over_dx = COLUMN_WIDTH, H_OVER_DX
@@ -198,13 +202,13 @@ class PlanarShockProblem(Problem):
 
     def setup(self, engine):
         mat = self.physics(self.material())
-        pos, layer = column(self.nx, self.dx)
+        pos, layer = column(self.nx, self.dx, SHOCK_WIDTH)
         self.layer = layer
         fixed = layer < self.n_piston
         vel = np.zeros_like(pos)
         vel[fixed, 0] = self.up
         self.shock = hugoniot.shock_state(self.up, self.material())
-        w = COLUMN_WIDTH * self.dx
+        w = SHOCK_WIDTH * self.dx
         L = self.nx * self.dx
         box = ((-0.5 * L, 0.0, 0.0), (1.5 * L, w, w))
         s = make_setup(pos, self.dx, mat, velocity=vel, fixed=fixed, periodic=(False, True, True), box=box)
@@ -351,12 +355,20 @@ class LithostaticSphereProblem(Problem):
 class ConservationProblem(Problem):
     """Small 3-D impact without gravity (olivine, full Collins model, 5.5 km/s):
     total momentum conserved to 1e-10 of the projectile momentum, total energy
-    (kinetic + internal) to 1 % of its initial value."""
+    (kinetic + internal, plus ``e_fracture_J``, the energy of broken bonds, where an
+    engine reports it) to 0.3 % of its initial value.
+
+    Energy tolerance: symmetric SPH conserves energy exactly in the semi-discrete
+    equations; what is left is the integrator's second-order error. The reference's
+    drift is 5.9e-4 at C_cfl = 0.3 and 1.3e-4 at 0.15 (ratio 4.6: time-integration
+    error). 3e-3 (5x) leaves room for another second-order integrator at C_cfl <= 0.3;
+    an engine whose equations do not conserve energy, or that loses the fracture
+    energy of broken bonds without counting it, exceeds it."""
 
     name = "conservation"
     description = "3-D impact without gravity: momentum and total energy"
     r_target_dx, r_proj_dx, dx, speed = 7.0, 2.0, 1.0, 5500.0
-    tol_p, tol_e = 1e-10, 1e-2
+    tol_p, tol_e = 1e-10, 3e-3
 
     def setup(self, engine):
         mat = self.physics(OLIVINE)

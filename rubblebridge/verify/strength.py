@@ -39,7 +39,7 @@ from ..model import OLIVINE, Material
 from ..physics import damage as dmg
 from ..physics import eos
 from ..physics import strength as stren
-from .base import Problem, register
+from .base import Problem, Unsupported, register
 from .problems import COLUMN_WIDTH, H_OVER_DX, column, layer_means, make_setup
 
 
@@ -47,7 +47,7 @@ class UniaxialStrainProblem(Problem):
     """Homogeneous uniaxial-strain compression (or extension) between two pistons."""
 
     nx, dx, n_piston, margin = 36, 1.0, 6, 4
-    v_end = 50.0            # m/s, piston speed (eps_dot0 = 2 v_end / (nx dx))
+    v_end = 150.0           # m/s, piston speed (eps_dot0 = 2 v_end / (nx dx))
     eps_target = 0.025      # final logarithmic strain
     n_snapshots = 25
     pre_mu = 0.0            # initial (hydrostatic) compression rho/rho0 - 1
@@ -102,6 +102,9 @@ class UniaxialStrainProblem(Problem):
         return float(2.0 * G * eps - 3.0 * G * np.mean(snap.plastic_strain[sel])), "eps_p"
 
     def path(self, snapshots, setup) -> dict[str, np.ndarray]:
+        if snapshots[-1].deviatoric_stress is None and snapshots[-1].plastic_strain is None:
+            raise Unsupported(f"{self.name}: the engine records neither deviatoric stress nor plastic strain "
+                              "(no yield model to compare)")
         rows = []
         for s in snapshots:
             eps = self.strain(s, setup)
