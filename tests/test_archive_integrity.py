@@ -212,3 +212,41 @@ def test_flipped_provenance_is_rewritten_by_run(original, copy, caplog):
     assert "writing the provenance again" in caplog.text
     assert Archive(copy).provenance()["run_file"] == text
     assert s["analysis"]["wall_time_s"] == original[1]["analysis"]["wall_time_s"]  # the stages were sound
+
+
+def test_reference_run_interrupted_in_impact_keeps_observables_and_wall_time(original, copy, monkeypatch):
+    """Interrupted while the impact stage writes its last snapshot, then run again: every
+    observables row is kept, the counters and wall time count the whole stage, and the work
+    folder (there after the interruption) is gone after success."""
+    out, full = copy, original[1]
+    obs_full = Archive(original[0]).timeseries()
+    assert not original[0].with_suffix(".work").exists()  # removed after success
+    real = Archive.append_snapshot
+    calls = {"n": 0}
+
+    def append(self, snap, carry=None):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(self, snap, carry=carry)
+
+    monkeypatch.setattr(Archive, "append_snapshot", append)
+    with pytest.raises(KeyboardInterrupt):
+        Run.from_toml(TINY, output=out, progress=False).execute(from_stage="impact")
+    monkeypatch.setattr(Archive, "append_snapshot", real)
+    a = Archive(out)
+    assert a.n_snapshots() == 2 and not a.stage_status("impact")[0]
+    carried = a.snapshot_carry(-1)["wall_time_s"]
+    assert carried > 0
+    assert (out.with_suffix(".work") / "impact").is_dir()  # the checkpoints it resumes from
+    resumed = Run.from_toml(TINY, output=out, progress=False).execute()
+    obs = Archive(out).timeseries()
+    assert set(obs) == set(obs_full)
+    np.testing.assert_array_equal(obs["time_s"], obs_full["time_s"])  # every row, before and after the resume
+    for k in obs_full:
+        np.testing.assert_allclose(obs[k], obs_full[k], rtol=1e-9, atol=1e-12 * np.abs(obs_full[k]).max(), err_msg=k)
+    assert resumed["impact"]["wall_time_s"] > carried  # the interrupted part is counted
+    assert resumed["impact"]["n_steps"] == full["impact"]["n_steps"]
+    assert resumed["impact"]["n_neighbour_builds"] == full["impact"]["n_neighbour_builds"]
+    assert Archive(out).n_snapshots() == 3
+    assert not out.with_suffix(".work").exists()

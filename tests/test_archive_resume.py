@@ -1,10 +1,10 @@
-"""Continuity across a resume: observables keep every row, counters count the whole run,
-wall times include the interrupted part, and work folders go away after success."""
+"""Continuity across a resume: observables keep every row and counters count the whole run
+(lammps-smd); a copy of a live archive's main file alone. The reference pipeline's resume is
+in test_archive_integrity.py (it shares that module's run)."""
 
 from __future__ import annotations
 
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,52 +12,11 @@ import pytest
 import rubblebridge
 from rubblebridge.archive import Archive
 from rubblebridge.backends import StageContext
-from rubblebridge.run import Run
 from rubblebridge.testing import tiny_impact
-
-TINY = Path(__file__).parent / "data" / "tiny.toml"
 
 
 class _Stop(KeyboardInterrupt):
     """Raised to interrupt a run at a chosen snapshot (as Ctrl-C would)."""
-
-
-def test_reference_run_interrupted_in_impact_keeps_observables_and_wall_time(tmp_path, monkeypatch):
-    out = tmp_path / "r.h5md"
-    full = Run.from_toml(TINY, output=out, progress=False).execute()
-    obs_full = Archive(out).timeseries()
-    assert not (tmp_path / "r.work").exists()  # removed after success
-    # recompute the impact, interrupted when the last snapshot is about to be appended
-    real = Archive.append_snapshot
-    calls = {"n": 0}
-
-    def append(self, snap, carry=None):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise _Stop()
-        return real(self, snap, carry=carry)
-
-    monkeypatch.setattr(Archive, "append_snapshot", append)
-    with pytest.raises(_Stop):
-        Run.from_toml(TINY, output=out, progress=False).execute(from_stage="impact")
-    monkeypatch.setattr(Archive, "append_snapshot", real)
-    a = Archive(out)
-    assert a.n_snapshots() == 2 and not a.stage_status("impact")[0]
-    carried = a.snapshot_carry(-1)["wall_time_s"]
-    assert carried > 0
-    assert (tmp_path / "r.work" / "impact").is_dir()  # the checkpoints it resumes from
-    resumed = Run.from_toml(TINY, output=out, progress=False).execute()
-    obs = Archive(out).timeseries()
-    assert set(obs) == set(obs_full)
-    np.testing.assert_array_equal(obs["time_s"], obs_full["time_s"])  # every row, before and after the resume
-    for k in obs_full:
-        np.testing.assert_allclose(obs[k], obs_full[k], rtol=1e-9, atol=1e-12 * np.abs(obs_full[k]).max(), err_msg=k)
-    assert resumed["impact"]["wall_time_s"] > carried  # the killed part is counted
-    assert resumed["impact"]["n_steps"] == full["impact"]["n_steps"]
-    assert resumed["impact"]["n_neighbour_builds"] == full["impact"]["n_neighbour_builds"]
-    assert resumed["impact"]["wall_s"] > 0
-    assert Archive(out).n_snapshots() == 3
-    assert not (tmp_path / "r.work").exists()
 
 
 @pytest.mark.slow
