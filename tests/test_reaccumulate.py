@@ -252,8 +252,9 @@ def test_stage_is_off_without_a_table_and_leaves_earlier_hashes_alone(tmp_path):
 @pytest.mark.slow
 def test_sub_and_super_catastrophic_impacts_after_reaccumulation(tmp_path):
     """The tiny 7 m rubble pile (reference SPH, 3 ms), then 10 t_ff of re-accumulation: a 0.7 m
-    projectile at 300 m/s (Q = 75 J/kg) leaves M_lr/M_target >= 0.5, a 1 m one at 5 km/s
-    (Q ~ 1e5 J/kg) < 0.5. ~60 s on 2 busy cores."""
+    projectile at 300 m/s (Q = 125 J/kg) leaves M_lr/M_target >= 0.5, a 1 m one at 5 km/s
+    (Q = 9.5e4 J/kg) < 0.5. Measured: 0.996 and 0.435 (the SPH M_lr: gravity of a 7 m body binds
+    nothing that moves at m/s). 186 s at load average 10 on 2 cores (~60 s idle)."""
     from rubblebridge.run import Run
 
     base = _tiny(reaccumulate={"t_ff_multiple": 10.0})

@@ -23,10 +23,13 @@ Algorithm (SI units; t_ff, R: the target's free-fall time and radius, from the h
   with ``merge``, touching pairs (surface gap below ``contact_gap`` r_min) slower than their
   mutual escape speed sqrt(2 G (m1 + m2) / (r1 + r2)) merge into one sphere (mass, momentum
   and volume conserved, at their centre of mass; chains merge at once); bodies leave the
-  integration when unbound from the integrated mass (point-mass estimate about its centre
-  of mass), moving outward, and either beyond ``escape_radius`` R or faster than
-  ``fast_escape`` v_esc; bound bodies whose apocentre would leave 0.45 box sides leave too
-  (they keep their state at removal and are tested for binding at the end).
+  integration when unbound from the integrated mass (point-mass estimate) and moving
+  outward, both about the centre of mass of the integrated bodies and about that of the
+  largest cluster of touching bodies (a fast projectile drags the overall centre of mass),
+  and either beyond ``escape_radius`` R or faster than ``fast_escape`` v_esc; bound bodies
+  beyond ``escape_radius`` R whose apocentre would leave 0.45 box sides leave too (they
+  keep their state at removal and are tested for binding at the end). The integration
+  stops early when one body is left.
 * Checkpoints every ``checkpoint_interval`` t_ff: REBOUND's binary snapshot plus an .npz of
   the loop state in ``ctx.workdir``; the running simulation is reloaded from the file, so a
   resumed run follows the same path as an uninterrupted one.
@@ -89,8 +92,9 @@ class ReboundReaccumulatorOptions(ReaccumulatorOptions):
     cleanup_max_iter: int = opt(2000, ge=1, doc="maximum push-apart sweeps at the hand-off")
     contact_gap: float = opt(0.05, ge=0.0, le=1.0, doc="surface gap below which two bodies touch (clusters, "
                                                        "merging)", unit="r_min")
-    escape_radius: float = opt(4.0, gt=1.0, doc="unbound outbound bodies beyond this distance from the centre "
-                                                "of mass leave the integration", unit="R")
+    escape_radius: float = opt(4.0, gt=1.0, doc="bodies unbound and outbound (about the centre of mass of the "
+                                                "integrated bodies and about the largest cluster) beyond this "
+                                                "distance leave the integration", unit="R")
     fast_escape: float = opt(5.0, gt=1.0, doc="unbound outbound bodies faster than this leave at once",
                              unit="v_esc")
     box_factor: float = opt(20.0, gt=2.0, doc="REBOUND root box side", unit="R")
