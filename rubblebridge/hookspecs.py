@@ -22,18 +22,18 @@ entry-point group, exactly like the default plugins in ``plugins/``::
 
 Roles (see :mod:`rubblebridge.backends` for the base class of each):
 
-=========== ===================================================== =========================
-role        does                                                   default backends
-=========== ===================================================== =========================
-aggregator  pebbles -> settled gravitational aggregate             ``rebound``
-filler      excised aggregate -> SPH particle body                 ``lattice``
-solver      impact setup -> trajectory (snapshots in the archive)  ``lammps-smd``,
-                                                                   ``lammps-peri``,
-                                                                   ``reference``
-gravity     positions, masses -> accelerations, potentials (SI)    ``kdtree``, ``direct``
-reaccumula- fragments + free particles after the impact, as        ``rebound``
-tor         spheres -> gravitational re-accumulation (Q*_D)
-=========== ===================================================== =========================
+============= ===================================================== =========================
+role          does                                                   default backends
+============= ===================================================== =========================
+aggregator    pebbles -> settled gravitational aggregate             ``rebound``
+filler        excised aggregate -> SPH particle body                 ``lattice``
+solver        impact setup -> trajectory (snapshots in the archive)  ``lammps-smd``,
+                                                                     ``lammps-peri``,
+                                                                     ``reference``
+gravity       positions, masses -> accelerations, potentials (SI)    ``kdtree``, ``direct``
+reaccumulator fragments + free particles after the impact, as        ``rebound``
+              spheres -> gravitational re-accumulation (Q*_D)
+============= ===================================================== =========================
 """
 
 from __future__ import annotations

@@ -373,8 +373,9 @@ def write_figures(res: Reaccumulation, ho: HandOff, outdir: str | Path) -> list[
     start = np.sort(ho.mass_kg)[::-1] / ho.target_mass_kg
     fig = _figure()
     ax = fig.add_subplot()
-    ax.step(start, np.arange(1, start.size + 1), where="post", label="hand-off (fragments, free particles)")
-    ax.step(final, np.arange(1, final.size + 1), where="post", label="after re-accumulation (clusters)")
+    ax.step(start, np.arange(1, start.size + 1), where="post", lw=3.0, alpha=0.5,
+            label="hand-off (fragments, free particles)")
+    ax.step(final, np.arange(1, final.size + 1), where="post", lw=1.2, label="after re-accumulation (clusters)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("m / M_target")
