@@ -106,6 +106,9 @@ def _cmd_validate(args) -> int:
 
     cfg = runfile.load(args.file, _overrides(args), static=False)
     runfile.check(cfg, campaign=True)
+    if not cfg.stages:
+        stage, why = next(iter(cfg.missing.items()))
+        raise InputError(f"stage {stage}: {why}; this run file can run no stage")
     print(f"{args.file}: valid (seed {cfg.seed}; backends: "
           + ", ".join(f"{k}={v or 'none'}" for k, v in cfg.backends.items()) + ")")
     print(f"stages it can run: {', '.join(cfg.stages) or '(none)'}"
@@ -135,7 +138,14 @@ def _cmd_info(args) -> int:
 
     from .archive import Archive
 
+    from .errors import show
+
     p = Path(args.archive)
+    try:
+        p.stat()
+    except OSError as e:  # too long, no permission, ...: bad input, not a runtime failure
+        name = args.archive if len(args.archive) <= 80 else show(args.archive)
+        raise InputError(f"{name}: {'no such run archive' if e.errno == 2 else e.strerror}") from None
     if p.is_dir():
         raise InputError(f"{args.archive}: is a folder, not a run archive")
     if p.is_file() and not Archive(p).has_hdf5_signature():  # a damaged HDF5 file is exit 1, below

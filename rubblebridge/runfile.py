@@ -55,10 +55,27 @@ SECTION_OPTIONS: dict[str, tuple[str, str]] = {
 BACKEND_SECTIONS: dict[str, tuple[str, str]] = {
     "aggregate": ("aggregator", "rebound"),
     "fill": ("filler", "lattice"),
-    "solver": ("solver", "lammps-smd"),
+    "solver": ("solver", ("lammps-rubble", "lammps-smd")),  # the first one available
     "gravity": ("gravity", "kdtree"),
     "reaccumulate": ("reaccumulator", "rebound"),  # optional stage: on only with a [reaccumulate] table
 }
+
+
+def default_backend(section: str) -> str:
+    """The default backend of a table: the first available of its preference list (the
+    compiled lammps-rubble needs a C++ compiler on first use; lammps-smd is the fallback)."""
+    default = BACKEND_SECTIONS[section][1]
+    if isinstance(default, str):
+        return default
+    from .plugins import get_registry  # noqa: PLC0415
+
+    infos = {i.name: i for i in get_registry().infos(BACKEND_SECTIONS[section][0])}
+    for name in default:
+        if name in infos and infos[name].available:
+            return name
+    return default[-1]
+
+
 #: backend tables of optional stages: absent table -> stage off (backend None, nothing validated)
 OPTIONAL_STAGE_SECTIONS = ("reaccumulate",)
 TOP_LEVEL_KEYS = ("seed", "name", "description")
@@ -377,7 +394,7 @@ def parse(data: Mapping[str, Any], *, base_dir: str | Path = ".", text: str = ""
             backends[section] = None
             continue
         table = tables.get(section, {})
-        bname = table.get("backend", default)
+        bname = table.get("backend") if "backend" in table else default_backend(section)
         if not isinstance(bname, str) or not bname:
             raise InputError(f"{section}.backend = {show(bname)}: must be the name of a {role} backend "
                              f"(rubblebridge backends lists them)")
@@ -565,8 +582,11 @@ def parse_override(text: str) -> tuple[str, Any]:
     value = value.strip()
     try:
         parsed = tomllib.loads(f"v = {value}")["v"] if "\n" not in value else value
-    except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+    except tomllib.TOMLDecodeError:
         parsed = value
+    except (ValueError, RecursionError):  # an integer of > 4300 digits, nesting beyond the parser
+        raise InputError(f"--set {key}: value {show(value)} is an integer of more than 4300 digits or nested "
+                         f"deeper than {MAX_DEPTH} lists/tables") from None
     return key, parsed
 
 

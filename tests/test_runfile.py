@@ -325,6 +325,12 @@ def test_cli_info_on_a_non_hdf5_file_exits_2(tmp_path):
     p.write_text("not an archive\n")
     res = _cli("info", str(p))
     assert res.returncode == 2 and "not an HDF5 file" in res.stderr and "Traceback" not in res.stderr
+    res = _cli("info", "x" * 5000 + ".h5md")
+    assert res.returncode == 2 and "File name too long" in res.stderr and len(res.stderr) < 300, res.stderr
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    res = _cli("validate", str(empty))
+    assert res.returncode == 2 and "stage pebbles: the run file has no [pebbles] table" in res.stderr
 
 
 def test_read_toml_encodings(tmp_path):
