@@ -501,9 +501,10 @@ class Archive:
     def stage_problem(self, stage: str) -> str | None:
         """Why the archive's copy of ``stage`` cannot be trusted, or None when it is sound
         (or absent). Checks the stage's checksums, that a complete stage has its output,
-        and for the trajectory stage the snapshots (count, last step, the last snapshot's data)."""
+        and for the trajectory stage the snapshots (count, last step and time, every row's CRC:
+        a read of the whole trajectory, ~1 s per GB)."""
         try:
-            self._check_stage(stage)
+            self._check_stage(stage, full=True)
         except ArchiveError as e:
             return str(e)
         return None

@@ -250,3 +250,17 @@ def test_reference_run_interrupted_in_impact_keeps_observables_and_wall_time(ori
     assert resumed["impact"]["n_neighbour_builds"] == full["impact"]["n_neighbour_builds"]
     assert Archive(out).n_snapshots() == 3
     assert not out.with_suffix(".work").exists()
+
+
+def test_damaged_middle_snapshot_is_recomputed_by_run(original, copy, caplog):
+    """Only an earlier snapshot changed (not the one the analysis reads): run still checks every
+    row of the trajectory, so the impact stage is not "up to date"."""
+    with h5py.File(copy, "r+") as f:
+        d = f["particles/trajectory/velocity/value"]
+        d[1] = 1.001 * d[1]
+    assert "velocity/value row 1" in Archive(copy).stage_problem("impact")
+    Archive(copy).snapshot(-1)  # the last one is intact
+    s = _rerun(copy, caplog)
+    assert "stage impact: up to date" not in caplog.text
+    assert s["analysis"]["m_lr_fraction"] == original[1]["analysis"]["m_lr_fraction"]
+    assert Archive(copy).stage_problem("impact") is None
