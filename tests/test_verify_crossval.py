@@ -50,3 +50,29 @@ def test_report_shows_a_skip_where_the_reference_passes(tmp_path):
     assert "callable kernel (reference only) (skipped: `kernel`)" in text
     # the spread between the engines, relative to the analytic answer
     assert "| grueneisen_release | centre_pressure_from_momentum_Pa | 1 | 1 | 0.7 | 0.3 |" in text
+
+
+def test_a_hung_engine_fails_its_problem_at_the_time_limit(tmp_path, monkeypatch):
+    import time as _time
+
+    from rubblebridge.verify.base import Problem
+
+    class Hang(Problem):
+        name = "hang"
+
+        def setup(self, engine):  # pragma: no cover - run() is overridden
+            raise NotImplementedError
+
+        def evaluate(self, snapshots, result, setup):  # pragma: no cover
+            return []
+
+        def run(self, engine, workdir):
+            while True:
+                _time.sleep(0.01)
+
+    monkeypatch.setattr(cv, "get_problem", lambda name: Hang())
+    t0 = _time.perf_counter()
+    (entry,) = cv.run_problems("reference", ["hang"], tmp_path, limit_s=0.5)
+    assert _time.perf_counter() - t0 < 5.0
+    (r,) = entry["records"]
+    assert not r.skipped and not r.passed and "per-problem limit" in r.note

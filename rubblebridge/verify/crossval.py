@@ -24,9 +24,12 @@ physics each lacks), ``records.csv`` (every record of every engine), ``impact.cs
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import logging
 import math
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -66,8 +69,34 @@ def available_engines() -> list[str]:
 # --------------------------------------------------------------------------- running
 
 
-def run_problems(engine: str, names: list[str], workdir: Path) -> list[dict]:
-    """Run ``names`` on ``engine``: one dict per problem (records, artifacts, wall_s)."""
+class TimeLimit(Exception):
+    """A problem ran past crossval's per-problem wall-clock limit."""
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float):
+    """Raise :class:`TimeLimit` in the main thread after ``seconds`` (0 = no limit; Unix).
+    The engines' run loops are Python, so the alarm interrupts an engine that hangs."""
+    use = seconds > 0 and hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
+    if not use:
+        yield
+        return
+
+    def handler(signum, frame):
+        raise TimeLimit(f"ran past the per-problem limit of {seconds:g} s")
+
+    old = signal.signal(signal.SIGALRM, handler)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def run_problems(engine: str, names: list[str], workdir: Path, limit_s: float = 0.0) -> list[dict]:
+    """Run ``names`` on ``engine``: one dict per problem (records, artifacts, wall_s); a
+    problem past ``limit_s`` seconds (0 = none) is a failed record."""
     from ..errors import InputError
 
     out = []
@@ -77,7 +106,8 @@ def run_problems(engine: str, names: list[str], workdir: Path) -> list[dict]:
         wd.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
         try:
-            records: list = prob.run(engine, wd)
+            with time_limit(limit_s):
+                records: list = prob.run(engine, wd)
         except Unsupported as e:
             records = [Skipped(name, str(e))]
         except InputError as e:  # the engine refuses the problem's set-up: not expressible there
@@ -110,7 +140,7 @@ def impact_setup():
                        q_J_per_kg=0.5 * mp * v * v / mt), R
 
 
-def run_impact(engine: str, workdir: Path) -> dict:
+def run_impact(engine: str, workdir: Path, limit_s: float = 0.0) -> dict:
     from ..backends import StageContext
     from ..model import OLIVINE
     from .base import make_solver
@@ -125,7 +155,8 @@ def run_impact(engine: str, workdir: Path) -> dict:
         solver = make_solver(engine, "impact", {"t_end": t_end, "n_snapshots": 4})
         ctx = StageContext(workdir=wd, seed=0, progress=False, log=logging.getLogger("rubblebridge.verify.impact"),
                            snapshot_sink=snaps.append)
-        result = solver.run(setup, None, ctx)
+        with time_limit(limit_s):
+            result = solver.run(setup, None, ctx)
     except Exception as e:
         log.exception("crossval impact on %s failed", engine)
         return {"error": f"{type(e).__name__}: {e}", "wall_s": time.perf_counter() - t0}
@@ -495,8 +526,9 @@ def write_markdown(results: dict, impacts: dict, figures: list[str], out: Path, 
 
 
 def crossval(engines: list[str] | None = None, output: "Path | str" = "crossval", problems: list[str] | None = None,
-             impact: bool = True) -> dict:
-    """Run and write the report; returns {"results", "impacts", "wall_s", "report"}."""
+             impact: bool = True, limit_s: float = 240.0) -> dict:
+    """Run and write the report; returns {"results", "impacts", "wall_s", "report"}.
+    ``limit_s``: wall-clock limit per problem and engine (a hung engine fails that problem)."""
     _load_problems()
     from ..errors import InputError
 
@@ -511,8 +543,8 @@ def crossval(engines: list[str] | None = None, output: "Path | str" = "crossval"
     out.mkdir(parents=True, exist_ok=True)
     work = out / "work"
     t0 = time.perf_counter()
-    results = {e: run_problems(e, names, work) for e in engines}
-    impacts = {e: run_impact(e, work) for e in engines} if impact else {}
+    results = {e: run_problems(e, names, work, limit_s) for e in engines}
+    impacts = {e: run_impact(e, work, limit_s) for e in engines} if impact else {}
     write_csvs(results, impacts, out)
     figs = write_figures(results, impacts, out)
     wall = time.perf_counter() - t0
@@ -530,6 +562,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--problem", action="append", metavar="NAME", default=None,
                         help="run only this problem (repeatable; default: all)")
     parser.add_argument("--no-impact", action="store_true", help="skip the small impact")
+    parser.add_argument("--limit", type=float, default=240.0, metavar="S",
+                        help="wall-clock limit per problem and engine in seconds; a problem past it fails "
+                             "(default 240, 0 = none)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -541,6 +576,8 @@ def main(args: argparse.Namespace) -> int:
         if bad:
             raise InputError(f"crossval --problem {bad[0]!r}: unknown; choose from {', '.join(PROBLEMS)}")
     engines = [e.strip() for e in args.engines.split(",") if e.strip()] if args.engines else None
-    res = crossval(engines, args.output, args.problem, impact=not args.no_impact)
+    if not (args.limit >= 0):
+        raise InputError(f"crossval --limit = {args.limit}: must be >= 0 seconds")
+    res = crossval(engines, args.output, args.problem, impact=not args.no_impact, limit_s=args.limit)
     print(f"crossval: {res['report']} ({res['wall_s']:.0f} s)")
     return 0
