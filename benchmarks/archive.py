@@ -61,6 +61,9 @@ def main() -> None:
     last = arc.snapshot(-1)
     t_read = time.perf_counter() - t0
     assert last.step == 10 * a.snapshots and arc.n_snapshots() == a.snapshots + 1
+    t0 = time.perf_counter()
+    checked = arc.verify()  # every checksum: what `info --check` and a rerun's stage check read
+    t_verify = time.perf_counter() - t0
     mb = 13 * 8 * n / 1e6
     t = np.array(times)
     print(f"archive benchmark: {n} particles x {a.snapshots + 1} snapshots ({mb:.1f} MB per snapshot) in {root}")
@@ -71,6 +74,7 @@ def main() -> None:
     print(f"  pack_trajectory (once, at the end of the impact stage): {t_pack:.2f} s "
           f"({mb * (a.snapshots + 1) / t_pack:.0f} MB/s)")
     print(f"  read + verify the last snapshot: {t_read:.3f} s")
+    print(f"  verify everything ({checked[-1]}): {t_verify:.2f} s")
     print(f"  main file {path.stat().st_size / 1e6:.0f} MB")
     if a.dir is None:
         shutil.rmtree(root, ignore_errors=True)

@@ -735,6 +735,19 @@ class Archive:
         _fsync_dir(d)
         steps.append(int(snap.step))
 
+    def truncate_trajectory(self, n: int) -> None:
+        """Keep the first ``n`` snapshots of a live trajectory (newest removed first, so a kill
+        leaves a prefix)."""
+        with self.open() as f:
+            p = f.get("particles/trajectory")
+            if p is None or _plain(p.attrs.get("layout", "")) != "live":
+                raise ArchiveError(f"{self.path}: only a live trajectory can be truncated")
+        steps = self._live_steps()
+        for j in range(len(steps) - 1, max(n, 0) - 1, -1):
+            (self.snapshot_dir / f"s{j}.h5").unlink(missing_ok=True)
+        del steps[max(n, 0):]
+        _fsync_dir(self.snapshot_dir)
+
     def pack_trajectory(self) -> None:
         """Copy a live trajectory's snapshot files into ordinary datasets of the main file (one
         transaction) and remove the folder; a packed trajectory is left as it is."""

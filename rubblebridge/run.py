@@ -31,7 +31,7 @@ import numpy as np
 from . import runfile
 from .archive import Archive
 from .backends import StageContext
-from .errors import ArchiveError, InputError
+from .errors import ArchiveError, InputError, SolverError
 from .model import Body, ImpactSetup, Snapshot
 
 log = logging.getLogger("rubblebridge.run")
@@ -377,39 +377,51 @@ class Run:
         setup = self._impact_setup()
         solver = self._backend("solver")
         gravity = self._backend("gravity")
-        last: Snapshot | None = None
-        carried: dict[str, Any] = {}
-        if resume and self.archive.n_snapshots() > 0:
-            try:
-                last = self.archive.snapshot(-1)
-                carried = self.archive.snapshot_carry(-1)
-            except ArchiveError as e:  # a damaged last snapshot: start the stage over
-                log.warning("impact: cannot resume (%s); starting the impact stage over", e)
-                last, resume = None, False
-        if last is not None:
-            log.info("impact: resuming from snapshot at t = %.4g s (step %d)", last.time, last.step)
-            self._wall_before["impact"] = float(carried.get("wall_time_s", 0.0))
-        elif rank == 0:
-            self.archive.write_stage("impact", setup, impact_summary(setup), self.config.stage_hash("impact"),
-                                     complete=False)
-        started = {"done": last is not None}
-        t_part = time.perf_counter()
-        wall_before = self._wall_before.get("impact", 0.0)
+        st: dict[str, Any] = {"started": False, "emitted": 0, "wall_before": 0.0, "t_part": 0.0}
 
         def sink(snap: Snapshot) -> None:
             if rank != 0:
                 return
+            st["emitted"] += 1
             # stored with the snapshot, so that a resumed stage counts the time of the killed part
-            carry = {"wall_time_s": wall_before + time.perf_counter() - t_part}
-            if not started["done"]:
+            carry = {"wall_time_s": st["wall_before"] + time.perf_counter() - st["t_part"]}
+            if not st["started"]:
                 self.archive.start_trajectory(setup.body, snap, box=setup.box, periodic=setup.periodic,
                                               carry=carry)
-                started["done"] = True
+                st["started"] = True
             else:
                 self.archive.append_snapshot(snap, carry=carry)
 
-        ctx = self._ctx("impact", resume and last is not None, snapshot_sink=sink, last_snapshot=last)
-        result = solver.run(setup, gravity, ctx)
+        for attempt in (0, 1):
+            last: Snapshot | None = None
+            carried: dict[str, Any] = {}
+            if resume and self.archive.n_snapshots() > 0:
+                try:
+                    last = self.archive.snapshot(-1)
+                    carried = self.archive.snapshot_carry(-1)
+                except ArchiveError as e:  # a damaged last snapshot: start the stage over
+                    log.warning("impact: cannot resume (%s); starting the impact stage over", e)
+                    last, resume = None, False
+            if last is not None:
+                log.info("impact: resuming from snapshot at t = %.4g s (step %d)", last.time, last.step)
+                self._wall_before["impact"] = float(carried.get("wall_time_s", 0.0))
+            elif rank == 0:
+                self.archive.write_stage("impact", setup, impact_summary(setup), self.config.stage_hash("impact"),
+                                         complete=False)
+            st.update(started=last is not None, emitted=0, wall_before=self._wall_before.get("impact", 0.0),
+                      t_part=time.perf_counter())
+            ctx = self._ctx("impact", resume and last is not None, snapshot_sink=sink, last_snapshot=last)
+            try:
+                result = solver.run(setup, gravity, ctx)
+                break
+            except SolverError as e:
+                # killed between writing a snapshot and the solver's checkpoint of it: the solver
+                # holds the checkpoint of the snapshot before (serial runs; one step back, once)
+                if attempt or last is None or st["emitted"] or mpi_comm() is not None:
+                    raise
+                log.warning("impact: the solver cannot resume from the last snapshot (%s); dropping it and "
+                            "resuming from the one before", e)
+                self.archive.truncate_trajectory(self.archive.n_snapshots() - 1)
         if rank == 0:
             self.archive.write_timeseries(result.timeseries)
         summary = {**impact_summary(setup), **result.summary, "n_steps": result.n_steps,

@@ -264,3 +264,30 @@ def test_damaged_middle_snapshot_is_recomputed_by_run(original, copy, caplog):
     assert "stage impact: up to date" not in caplog.text
     assert s["analysis"]["m_lr_fraction"] == original[1]["analysis"]["m_lr_fraction"]
     assert Archive(copy).stage_problem("impact") is None
+
+
+def test_killed_between_snapshot_and_checkpoint_resumes_one_snapshot_back(original, copy, monkeypatch, caplog):
+    """The archive holds a snapshot the solver has no checkpoint of (killed in between): the
+    resume steps back to the snapshot before and gives the uninterrupted answer."""
+    from rubblebridge_reference import _solver
+
+    real = _solver.ReferenceRun.checkpoint
+    calls = {"n": 0}
+
+    def checkpoint(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:  # step 0, snapshot 1, then the last snapshot (already in the archive)
+            raise KeyboardInterrupt
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(_solver.ReferenceRun, "checkpoint", checkpoint)
+    with pytest.raises(KeyboardInterrupt):
+        Run.from_toml(TINY, output=copy, progress=False).execute(from_stage="impact")
+    monkeypatch.setattr(_solver.ReferenceRun, "checkpoint", real)
+    assert Archive(copy).n_snapshots() == 3 and not Archive(copy).stage_status("impact")[0]
+    s = _rerun(copy, caplog)
+    assert "resuming from the one before" in caplog.text
+    for stage, key in (("analysis", "m_lr_fraction"), ("analysis", "n_fragments"), ("impact", "n_steps"),
+                       ("impact", "energy_drift_rel")):
+        assert s[stage][key] == original[1][stage][key], key
+    np.testing.assert_array_equal(Archive(copy).timeseries()["e_tot_J"], Archive(original[0]).timeseries()["e_tot_J"])
