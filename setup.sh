@@ -20,3 +20,7 @@ if ! .venv/bin/python -c 'import rubblebridge, lammps, rebound, pytest' 2>/dev/n
     .venv/bin/python -m pip install -q -e ".[test]"
     touch .venv/.rubblebridge-installed
 fi
+# the compiled LAMMPS plugin of the default solver (lammps-rubble); cached, rebuilt when its
+# sources or LAMMPS change. Without a C++ compiler the backend is unavailable (lammps-smd remains).
+.venv/bin/python -m rubblebridge_lammps.build >/dev/null \
+    || echo "setup.sh: the lammps-rubble plugin was not built (see above); solver.backend = 'lammps-smd' still works" >&2

@@ -40,7 +40,11 @@ def reference() -> str:
     reg = get_registry()
     for section, (role, default) in runfile.BACKEND_SECTIONS.items():
         extra = ' (`backend = "none"`: no self-gravity)' if section == "gravity" else ""
-        out += [f"### `[{section}]` — {role} backends, `backend = \"{default}\"` by default{extra}", ""]
+        if isinstance(default, str):
+            dflt = f'`backend = "{default}"` by default'
+        else:
+            dflt = "by default `backend = " + '`, else `'.join(f'"{d}"' for d in default) + "` (the first available)"
+        out += [f"### `[{section}]` — {role} backends, {dflt}{extra}", ""]
         for info in reg.infos(role):
             doc = (info.cls.__doc__ or "").strip().split("\n")[0]
             out += [f"#### `backend = \"{info.name}\"`", "", doc, "", *_table(info.cls.Options), ""]

@@ -14,7 +14,7 @@ log = logging.getLogger("rubblebridge.lammps.cli")
 
 def configure_export(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("format", choices=["lammps"], help="export format")
-    parser.add_argument("run_file", help="run file (TOML); its solver must be lammps-smd or lammps-peri")
+    parser.add_argument("run_file", help="run file (TOML); its solver must be lammps-rubble, lammps-smd or lammps-peri")
     parser.add_argument("outdir", help="directory for impact.data, in.impact, body.npz, README.txt")
     parser.add_argument("--steps", type=int, default=None, help="run exactly N steps instead of until t_end")
     parser.add_argument("--dump-every", type=int, default=None, help="steps between dumps (default ~t_end/n_snapshots)")
@@ -29,8 +29,9 @@ def export_run_file(run_file: str | Path, outdir: str | Path, *, n_steps: int | 
 
     run = Run.from_toml(run_file)
     backend = run.config.backends.get("solver")
-    if backend not in ("lammps-smd", "lammps-peri"):
-        raise InputError(f"solver.backend = {backend!r}: export lammps needs 'lammps-smd' or 'lammps-peri'")
+    if backend not in ("lammps-rubble", "lammps-smd", "lammps-peri"):
+        raise InputError(f"solver.backend = {backend!r}: export lammps needs 'lammps-rubble', 'lammps-smd' or "
+                         "'lammps-peri'")
     setup = run.build_impact_setup()
     solver_options = run.config.options["solver"]
     gravity_options = run.config.options.get("gravity") if run.config.backends.get("gravity") else None

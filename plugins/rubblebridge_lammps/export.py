@@ -38,7 +38,7 @@ from rubblebridge.errors import InputError
 from rubblebridge.model import Body, ImpactSetup, Snapshot
 
 from . import script
-from .options import LammpsPeriOptions, LammpsSmdOptions
+from .options import LammpsPeriOptions, LammpsRubbleOptions, LammpsSmdOptions
 
 log = logging.getLogger("rubblebridge.lammps.export")
 
@@ -66,12 +66,14 @@ def _write_setup(setup: ImpactSetup, path: Path) -> None:
 
 
 def _engine_of(options) -> str:
+    if isinstance(options, LammpsRubbleOptions):
+        return "rubble"
     if isinstance(options, LammpsSmdOptions):
         return "smd"
     if isinstance(options, LammpsPeriOptions):
         return "peri"
-    raise InputError(f"solver options {type(options).__name__}: export needs the options of lammps-smd or "
-                     "lammps-peri")
+    raise InputError(f"solver options {type(options).__name__}: export needs the options of lammps-rubble, "
+                     "lammps-smd or lammps-peri")
 
 
 def _dump_every(setup: ImpactSetup, layout: script.Layout, options) -> int:
@@ -85,9 +87,42 @@ def _dump_every(setup: ImpactSetup, layout: script.Layout, options) -> int:
     return max(1, int(round(t_snap / dt)))
 
 
+#: per-atom columns of the lammps-rubble dumps (fix rubble/sph state, 1-based)
+RUBBLE_COLS = ("rho", "e", "eps_p", "damage", "eroded")
+
+
+def rubble_export_commands(setup: ImpactSetup, options, *, data_name: str = "impact.data",
+                           n_steps: int | None = None) -> tuple[list[str], script.Layout]:
+    """lammps-rubble: the plugin lands exactly on every snapshot time (fix_modify tstop; the run
+    stops there), where the script appends a frame to the dump and the time to times.txt."""
+    from . import rubble  # noqa: PLC0415
+
+    layout = rubble.make_layout(setup, options)
+    c = rubble.setup_commands(setup, layout, options, data_name, f"./{rubble.PLUGIN_NAME}")
+    c.append(rubble.fix_command(setup, options))
+    fcols = " ".join(f"f_{rubble.FIX}[{rubble.COL[k] + 1}]" for k in RUBBLE_COLS)
+    cols = f"id type mass x y z vx vy vz {fcols}"
+    dump = (f"write_dump all custom {DUMP_NAME} {cols} modify sort id format float %.17g append yes")
+    c += [f"variable rbt equal f_{rubble.FIX}[1]",
+          "thermo_style custom step dt v_rbt", "thermo_modify lost ignore norm no flush yes", "thermo 100",
+          "run 0 post no", dump, f"print \"${{rbt}}\" file {TIMES_NAME} screen no"]
+    if n_steps is not None:
+        c += [f"run {int(n_steps)} pre no post no", dump, f"print \"${{rbt}}\" append {TIMES_NAME} screen no"]
+    else:
+        t_snap = options.t_end / options.n_snapshots
+        for k in range(1, options.n_snapshots + 1):
+            c += [f"fix_modify {rubble.FIX} tstop {script._f(k * t_snap)}",
+                  f"run {options.max_steps} pre no post no", dump,
+                  f"print \"${{rbt}}\" append {TIMES_NAME} screen no"]
+    c.append(f"write_dump all custom final.lammpstrj {cols} modify sort id format float %.17g")
+    return c, layout
+
+
 def export_commands(setup: ImpactSetup, options, *, data_name: str = "impact.data", n_steps: int | None = None,
                     dump_every: int | None = None) -> tuple[list[str], script.Layout]:
     engine = _engine_of(options)
+    if engine == "rubble":
+        return rubble_export_commands(setup, options, data_name=data_name, n_steps=n_steps)
     layout = script.make_layout(setup, engine, options)
     c = script.setup_commands(setup, layout, options, data_name)
     before, after = script.peri_separation_commands(setup, layout)
@@ -130,7 +165,13 @@ def export_lammps(setup: ImpactSetup, solver_options, gravity_options, outdir, *
     if any(setup.body.energy != 0):
         raise InputError("export: the setup has non-zero initial internal energies; the standalone data file "
                          "cannot carry them (MACHDYN reads esph = 0); run through the Python API instead")
+    if _engine_of(solver_options) == "rubble" and (np.any(setup.body.damage != 0) or np.any(setup.body.flags & 2)):
+        raise InputError("export: the setup has initial damage or eroded particles (contact_zones = 'damage'); "
+                         "the standalone data file cannot carry them; run through the Python API instead")
     cmds, layout = export_commands(setup, solver_options, n_steps=n_steps, dump_every=dump_every)
+    extra: list[Path] = []
+    if layout.pair == "rubble":
+        extra = _copy_plugin(out)
     data = script.write_data(setup, layout, out / "impact.data", solver_options.box_padding)
     header = [f"# rubblebridge standalone LAMMPS input ({layout.engine}/{layout.pair}); SI units",
               "# run: lmp -in in.impact   or   mpirun -np N lmp -in in.impact",
@@ -152,11 +193,13 @@ def export_lammps(setup: ImpactSetup, solver_options, gravity_options, outdir, *
                     "dropped (run 'rubblebridge run' for fix external tree gravity)", type(gravity_options).__name__)
         grav = f"none (the run file asks for {type(gravity_options).__name__}; dropped)"
     readme = out / "README.txt"
+    plugin_note = ("\nPlugin: rubble.so (built for this machine's LAMMPS; in.impact loads it with 'plugin load');\n"
+                   "        src/ + build.sh rebuild it against another LAMMPS.\n") if layout.pair == "rubble" else ""
     readme.write_text(f"""rubblebridge standalone LAMMPS run ({layout.engine}/{layout.pair})
 
 Files: impact.data (atoms, SI units), in.impact (input script), body.npz (static
 fields for 'rubblebridge import lammps').
-
+{plugin_note}
 Run:   lmp -in in.impact
        mpirun -np 4 lmp -in in.impact
 
@@ -170,7 +213,31 @@ Python-API run ('rubblebridge run', also under mpirun) couples the tree gravity
 through fix external. Material approximations: see the '# approximation' lines
 at the top of in.impact and MAPPING.md in the rubblebridge_lammps plugin.
 """)
-    return [data, inp, npz, setup_h5, readme]
+    return [data, inp, npz, setup_h5, readme, *extra]
+
+
+def _copy_plugin(out: Path) -> list[Path]:
+    """The built plugin (rubble.so, for this machine) and its sources with build.sh (to build it
+    on another machine against that machine's LAMMPS)."""
+    import shutil  # noqa: PLC0415
+
+    from . import build, rubble  # noqa: PLC0415
+
+    so = out / rubble.PLUGIN_NAME
+    shutil.copy2(build.plugin_path(), so)
+    src = out / "src"
+    src.mkdir(exist_ok=True)
+    for p in build.sources():
+        shutil.copy2(p, src / p.name)
+    sh = out / "build.sh"
+    sh.write_text("#!/bin/sh\n# rebuild rubble.so against another LAMMPS (headers of that build, its mpi.h)\n"
+                  "# usage: LAMMPS_INC=/path/to/lammps/src MPI_INC=/path/to/mpi/include "
+                  "LAMMPS_VERSION='22 Jul 2025' sh build.sh\n"
+                  "set -e\ncd \"$(dirname \"$0\")\"\n"
+                  "${CXX:-g++} " + " ".join(build.FLAGS) + " -DRB_LAMMPS_VERSION=\"\\\"$LAMMPS_VERSION\\\"\" "
+                  "-I\"$LAMMPS_INC\" -I\"$MPI_INC\" src/*.cpp -o rubble.so\n")
+    sh.chmod(0o755)
+    return [so, src, sh]
 
 
 # --------------------------------------------------------------------------- import
@@ -222,7 +289,12 @@ def read_dumps(dump_paths: Iterable[str | Path]) -> list[Snapshot]:
             x = np.stack([d["x"], d["y"], d["z"]], 1)
             v = np.stack([d["vx"], d["vy"], d["vz"]], 1) if "vx" in d else np.zeros_like(x)
             t = float(times[k]) if times is not None and k < len(times) else float("nan")
-            if "c_rbrho" in d:      # MACHDYN
+            rb = [f"f_rbsph[{i}]" for i in _rubble_col_numbers()]
+            if rb[0] in d:          # lammps-rubble
+                rho, e, eps, dam, ero = (d[c] for c in rb)
+                snaps.append(Snapshot(step=step, time=t, position=x, velocity=v, density=rho, energy=e,
+                                      damage=dam, plastic_strain=eps, eroded=ero > 0))
+            elif "c_rbrho" in d:    # MACHDYN
                 mass = d.get("mass", np.ones(n))
                 energy = d.get("c_rbe", np.zeros(n)) / np.where(mass > 0, mass, 1.0)
                 eroded = d.get("mol", np.ones(n)) < 0
@@ -235,6 +307,12 @@ def read_dumps(dump_paths: Iterable[str | Path]) -> list[Snapshot]:
                                       damage=np.clip(d.get("c_rbdam", np.zeros(n)), 0, 1),
                                       eroded=np.zeros(n, bool)))
     return snaps
+
+
+def _rubble_col_numbers() -> list[int]:
+    from .rubble import COL  # noqa: PLC0415
+
+    return [COL[k] + 1 for k in RUBBLE_COLS]
 
 
 def _body_for(dump_dir: Path, first: Snapshot) -> Body:

@@ -47,6 +47,8 @@ from .options import LammpsRubbleOptions
 log = logging.getLogger("rubblebridge.lammps.rubble")
 
 FIX = "rbsph"
+#: file name of the plugin in an export folder
+PLUGIN_NAME = "rubble.so"
 #: columns of the fix's per-atom state (src/rubble_state.h, same order)
 COLUMNS = ("rho", "e", "sxx", "syy", "szz", "sxy", "sxz", "syz", "eps_p", "damage", "eps_geo", "eroded",
            "held", "drho", "de", "dsxx", "dsyy", "dszz", "dsxy", "dsxz", "dsyz", "geo_rate", "c", "p",
@@ -194,6 +196,7 @@ class RubbleRunner:
         self.series: dict[str, list[float]] = {}
         self.last_position = np.array(setup.body.position, copy=True)
         self.fallback_max = 0
+        self.need_setup = False
 
     # -- fix access ------------------------------------------------------------------
     def vec(self, k: int) -> float:
@@ -305,8 +308,16 @@ class RubbleRunner:
                 self._tstop = t_next
                 s.cmd(f"fix_modify {FIX} tstop {script._f(t_next)}")
                 nrun = int(min(o.chunk_steps, o.max_steps - s.step()))
-                s.cmd(f"run {nrun} pre no post no")
+                pre = "no"
+                if self.need_setup:   # after a restart file: the same set-up a resume from it does
+                    pre, self.need_setup = "yes", False
+                    self._setup_step = s.step()
+                step_before = s.step()
+                s.cmd(f"run {nrun} pre {pre} post no")
                 self._raise_gravity_error()
+                if s.step() == step_before:
+                    raise SolverError(f"lammps-rubble: LAMMPS made no step at t = {t:.6g} s (step {step_before})",
+                                      step=step_before)
                 if bar is not None:
                     bar.update(max(0.0, min(o.t_end, self.elapsed()) - bar.n))
         finally:
@@ -372,6 +383,11 @@ class RubbleRunner:
             return
         name = f"restart.{self.s.step()}.lammps"
         self.s.cmd(f"write_restart {self._rank0_workdir / name}")
+        # continue exactly as a run resumed from this file will: neighbour lists rebuilt and rates
+        # re-evaluated in a set-up, self-gravity evaluated afresh (bit-identical resume)
+        self.need_setup = True
+        if self.coupler is not None:
+            self.coupler.x_ref = None
         if self.rank == 0:
             st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(), "series": self.series}
             tmp = self.workdir / (RESTART_STATE + ".tmp")

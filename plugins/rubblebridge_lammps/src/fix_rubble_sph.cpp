@@ -268,6 +268,12 @@ void FixRubbleSPH::apply_dt()
   for (auto &ifix : modify->get_fix_list()) ifix->reset_dt();
 }
 
+void FixRubbleSPH::post_run()
+{
+  // the run stopped at tstop through a forced timeout: let the next run go on
+  timer->reset_timeout();
+}
+
 int FixRubbleSPH::modify_param(int narg, char **arg)
 {
   if (strcmp(arg[0], "tstop") == 0) {

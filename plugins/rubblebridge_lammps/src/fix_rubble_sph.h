@@ -33,6 +33,7 @@ class FixRubbleSPH : public Fix {
   void initial_integrate(int) override;
   void final_integrate() override;
   void end_of_step() override;
+  void post_run() override;
   int modify_param(int, char **) override;
   double compute_vector(int) override;
   void reset_dt() override {}

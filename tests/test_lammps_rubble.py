@@ -1,0 +1,258 @@
+"""lammps-rubble (the compiled LAMMPS plugin) against the reference solver: one discretisation,
+so both agree to round-off on the first steps; a wrong constant in the plugin breaks it.
+Also: building (cache, concurrent first runs, no compiler), MPI, gravity refresh, resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import rubblebridge
+import rubblebridge.plugins
+from rubblebridge.backends import StageContext
+from rubblebridge.model import OLIVINE
+from rubblebridge.verify import problems as P
+
+pytest.importorskip("lammps")
+pytest.importorskip("mpi4py")
+
+BIN = Path(sys.prefix) / "bin"
+#: fields compared after the first steps
+FIELDS = ("position", "velocity", "density", "deviatoric_stress", "plastic_strain", "damage")
+#: agreement required after 20 steps (relative to each field's largest magnitude): round-off
+#: is ~1e-15; 1e-6 leaves room for the summation order of another neighbour list, nothing more
+TOL = 1e-6
+
+
+def run(engine: str, setup, opts: dict, tmp_path: Path, gravity=None, tag: str = ""):
+    cls = rubblebridge.plugins.get_registry().get("solver", engine)
+    solver = cls(cls.Options.from_mapping(opts, where="solver"))
+    snaps: list = []
+    ctx = StageContext(workdir=tmp_path / f"{engine}{tag}", seed=0, resume=False, progress=False,
+                       log=logging.getLogger("test"), snapshot_sink=snaps.append)
+    res = solver.run(setup, gravity, ctx)
+    return snaps, res
+
+
+def rel_diffs(a, b, box=None) -> dict[str, float]:
+    out = {}
+    for k in FIELDS:
+        x, y = np.asarray(getattr(a, k), float), np.asarray(getattr(b, k), float)
+        d = x - y
+        if k == "position" and box is not None:
+            d -= box * np.round(d / box)
+        scale = np.abs(x).max()
+        out[k] = float(np.abs(d).max() / scale) if scale > 0 else float(np.abs(d).max())
+    return out
+
+
+def porous_impact(radius_dx: float = 9.0, porosity: float = 0.3, speed: float = 5000.0, seed: int = 1):
+    """~2000-particle porous sphere (sites removed at random) hit at 5 km/s, h = dx."""
+    xt = P.lattice_sphere(radius_dx, 1.0)
+    xt = xt[np.random.default_rng(seed).random(len(xt)) > porosity]
+    xp = P.lattice_sphere(2.0, 1.0, (0.3, 0.0, radius_dx + 3.0))
+    pos = np.vstack([xt, xp])
+    vel = np.zeros_like(pos)
+    vel[len(xt):, 2] = -speed
+    bid = np.r_[np.zeros(len(xt)), np.ones(len(xp))].astype(np.int8)
+    return P.make_setup(pos, 1.0, OLIVINE, velocity=vel, body_id=bid, h=1.0)
+
+
+def case(name: str):
+    if name == "elastic_wave":
+        s, _, _ = P.ElasticWaveProblem().setup("reference")
+        return s, np.array([P.ElasticWaveProblem.nx * 1.0, P.COLUMN_WIDTH, P.COLUMN_WIDTH])
+    if name == "planar_shock_2kms":
+        s, _, _ = P.PlanarShock2().setup("reference")
+        return s, None
+    return porous_impact(), None
+
+
+FIRST_STEPS = {"t_end": 1.0, "n_snapshots": 1, "max_steps": 20}
+
+
+@pytest.mark.parametrize("name", ["elastic_wave", "planar_shock_2kms", "porous_impact_5kms"])
+def test_same_discretisation_first_steps(tmp_path, name):
+    setup, box = case(name)
+    a, _ = run("reference", setup, FIRST_STEPS, tmp_path)
+    b, _ = run("lammps-rubble", setup, FIRST_STEPS, tmp_path)
+    assert a[-1].step == b[-1].step == 20
+    assert b[-1].time == pytest.approx(a[-1].time, rel=1e-12)
+    d = rel_diffs(a[-1], b[-1], box)
+    assert max(d.values()) <= TOL, d
+    if name == "porous_impact_5kms":   # the comparison is not vacuous: the state has moved
+        assert a[-1].plastic_strain.max() > 0.1 and a[-1].damage.max() == 1.0
+        assert np.abs(a[-1].deviatoric_stress).max() > 1e8
+
+
+@pytest.mark.parametrize("broken", [{"gamma": 0.5}, {"mu_i": 0.0}])
+def test_wrong_plugin_constant_fails_the_comparison(tmp_path, broken):
+    """The same comparison with one material constant changed in the plugin only must fail."""
+    setup = porous_impact()
+    a, _ = run("reference", setup, FIRST_STEPS, tmp_path)
+    wrong = dataclasses.replace(setup, materials=(dataclasses.replace(OLIVINE, **broken),))
+    b, _ = run("lammps-rubble", wrong, FIRST_STEPS, tmp_path)
+    assert max(rel_diffs(a[-1], b[-1]).values()) > 100 * TOL
+
+
+@pytest.mark.slow
+def test_small_impact_outcome_agrees(tmp_path):
+    """To the end of a small impact (2 sound crossings, erosion on): M_lr and damaged mass
+    fraction within 1 % (the run is one discretisation; only round-off and discrete thresholds
+    may separate the engines)."""
+    from rubblebridge.analysis.core import AnalysisOptions, analyse
+
+    setup = porous_impact(radius_dx=7.0)
+    t_end = 2 * 7.0 / OLIVINE.C1
+    opts = {"t_end": t_end, "n_snapshots": 2}
+    a, ra = run("reference", setup, opts, tmp_path)
+    b, rb = run("lammps-rubble", setup, opts, tmp_path)
+    ao = AnalysisOptions(figures=False, gravity_backend="none")
+    sa = analyse(setup.body, a[-1], ao).summary
+    sb = analyse(setup.body, b[-1], ao).summary
+    assert sa["m_lr_fraction"] < 0.9 and sa["damaged_target_mass_fraction"] > 0.1   # something happened
+    assert sb["m_lr_fraction"] == pytest.approx(sa["m_lr_fraction"], rel=0.01)
+    assert sb["damaged_target_mass_fraction"] == pytest.approx(sa["damaged_target_mass_fraction"], rel=0.01)
+    assert rb.summary["n_eroded"] == pytest.approx(ra.summary["n_eroded"], abs=max(2, 0.01 * ra.summary["n_eroded"]))
+
+
+_MPI_SCRIPT = """
+import logging, sys
+from pathlib import Path
+import numpy as np
+sys.path.insert(0, {tests!r})
+import rubblebridge, rubblebridge.plugins
+from rubblebridge.backends import StageContext
+from test_lammps_rubble import porous_impact, FIRST_STEPS
+setup = porous_impact()
+cls = rubblebridge.plugins.get_registry().get("solver", "lammps-rubble")
+snaps = []
+ctx = StageContext(workdir=Path({wd!r}), seed=0, resume=False, progress=False, log=logging.getLogger("t"),
+                   snapshot_sink=snaps.append)
+r = cls(cls.Options.from_mapping(FIRST_STEPS, where="solver")).run(setup, None, ctx)
+from mpi4py import MPI
+if MPI.COMM_WORLD.Get_rank() == 0:
+    s = snaps[-1]
+    np.savez({out!r}, n_ranks=r.summary["n_ranks"], step=s.step, **{{k: getattr(s, k) for k in
+             ("position", "velocity", "density", "deviatoric_stress", "plastic_strain", "damage")}})
+"""
+
+
+@pytest.mark.slow
+def test_mpirun_two_ranks_agrees_with_reference(tmp_path):
+    """mpirun -np 2 python: the plugin on 2 ranks (ghost exchange of the predicted state, local
+    rates) agrees with the serial reference solver like the serial plugin does."""
+    setup = porous_impact()
+    a, _ = run("reference", setup, FIRST_STEPS, tmp_path)
+    script = tmp_path / "mpi_run.py"
+    out = tmp_path / "mpi.npz"
+    script.write_text(_MPI_SCRIPT.format(tests=str(Path(__file__).parent), wd=str(tmp_path / "w"), out=str(out)))
+    p = subprocess.run([str(BIN / "mpirun"), "-np", "2", sys.executable, str(script)], capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+    z = np.load(out)
+    assert int(z["n_ranks"]) == 2 and int(z["step"]) == 20
+    ref = a[-1]
+    for k in FIELDS:
+        x = np.asarray(getattr(ref, k), float)
+        assert np.abs(z[k] - x).max() <= TOL * np.abs(x).max(), k
+
+
+def test_gravity_refresh_against_every_step(tmp_path):
+    """Held self-gravity (refresh at 0.05 h) against every-step gravity on a slowly deforming
+    sphere: the applied accelerations differ by < 1e-3 of the field, while the field is
+    evaluated on a fraction of the steps."""
+    pos = P.lattice_sphere(5.0 * 10.0, 10.0)
+    rng = np.random.default_rng(3)
+    vel = rng.normal(0.0, 0.05, pos.shape)
+    setup = P.make_setup(pos, 10.0, OLIVINE, velocity=vel, h=10.0)
+    grav = rubblebridge.backend("gravity", "direct", softening=1.0, t_ramp=0.0)
+    t_end = 60 * 0.3 * 10.0 / OLIVINE.longitudinal_wave_speed
+    base = {"t_end": t_end, "n_snapshots": 3}
+    a, ra = run("lammps-rubble", setup, {**base, "gravity_refresh_steps": 1}, tmp_path, grav, "every")
+    b, rb = run("lammps-rubble", setup, {**base, "gravity_refresh": 0.05, "gravity_refresh_steps": 1000},
+                tmp_path, grav, "held")
+    assert ra.summary["gravity_refreshes"] == ra.summary["gravity_calls"]
+    assert rb.summary["gravity_refreshes"] < 0.5 * rb.summary["gravity_calls"]
+    for sa, sb in zip(a[1:], b[1:]):
+        exact, _ = grav.compute(sb.position, setup.body.mass)
+        err = np.abs(sb.gravity_acceleration - exact).max() / np.abs(exact).max()
+        assert err < 1e-3
+        assert np.abs(sa.position - sb.position).max() < 1e-6 * 10.0
+
+
+def test_resume_reproduces_bitwise(tmp_path):
+    """A run interrupted after a snapshot and resumed from its LAMMPS restart (the fix writes
+    the whole material state) ends bit-identical to the uninterrupted run."""
+    setup = porous_impact(radius_dx=5.0)
+    opts = {"t_end": 6 * 5.0 / OLIVINE.C1, "n_snapshots": 3, "restart_every": 1}
+    full, _ = run("lammps-rubble", setup, opts, tmp_path, tag="full")
+    cls = rubblebridge.plugins.get_registry().get("solver", "lammps-rubble")
+    wd = tmp_path / "resumed"
+    first: list = []
+
+    class Stop(Exception):
+        pass
+
+    def sink(s):
+        first.append(s)
+        if len(first) == 3:   # initial + 2 snapshots, then "killed"
+            raise Stop
+
+    ctx = StageContext(workdir=wd, seed=0, resume=False, progress=False, log=logging.getLogger("t"),
+                       snapshot_sink=sink)
+    with pytest.raises(Stop):
+        cls(cls.Options.from_mapping(opts, where="solver")).run(setup, None, ctx)
+    rest: list = []
+    ctx = StageContext(workdir=wd, seed=0, resume=True, progress=False, log=logging.getLogger("t"),
+                       snapshot_sink=rest.append, last_snapshot=first[-1])
+    cls(cls.Options.from_mapping(opts, where="solver")).run(setup, None, ctx)
+    assert rest[-1].step == full[-1].step
+    for k in ("position", "velocity", "density", "energy", "deviatoric_stress", "plastic_strain", "damage"):
+        assert np.array_equal(getattr(rest[-1], k), getattr(full[-1], k)), k
+
+
+# --------------------------------------------------------------------------- building
+
+
+def test_build_cache_and_concurrent_first_runs(tmp_path):
+    """Two processes building into an empty cache at once: one compiles, both get the same
+    complete plugin; a changed source gives another key."""
+    env = dict(os.environ, RUBBLEBRIDGE_CACHE=str(tmp_path / "cache"))
+    code = "from rubblebridge_lammps.build import plugin_path; print(plugin_path())"
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    paths = {o[0].strip() for o in outs}
+    assert len(paths) == 1
+    so = Path(paths.pop())
+    assert so.exists() and so.stat().st_size > 10000
+    assert not list(so.parent.glob("*.tmp"))
+
+
+def test_no_compiler_means_unavailable_and_exit_2(tmp_path):
+    """Without a C++ compiler and no cached build: `backends` shows lammps-rubble unavailable with
+    the reason; a run naming it exits 2 naming the fallback; other backends are unaffected."""
+    env = dict(os.environ, RUBBLEBRIDGE_CACHE=str(tmp_path / "empty"), PATH=str(BIN), CXX="")
+    rb = str(BIN / "rubblebridge")
+    p = subprocess.run([rb, "backends"], env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    line = [ln for ln in p.stdout.splitlines() if "lammps-rubble" in ln][0]
+    assert "no C++ compiler" in line and "lammps-smd" in line
+    assert any("lammps-smd" in ln and "yes" in ln for ln in p.stdout.splitlines())
+    qs = Path(__file__).parents[1] / "inputs" / "quickstart.toml"
+    p = subprocess.run([rb, "validate", str(qs), "--set", "solver.backend=lammps-rubble"], env=env,
+                       capture_output=True, text=True, timeout=120)
+    if "--set" in p.stderr and "unrecognized" in p.stderr:   # pragma: no cover - older CLI
+        pytest.fail("validate --set missing")
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "lammps-smd" in p.stderr and "Traceback" not in p.stderr
