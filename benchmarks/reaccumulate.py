@@ -10,6 +10,11 @@ steps, time per step, the largest cluster's mass fraction and the bound fraction
 machine the process CPU time is the cost on an idle core (wall time grows with the load).
 
     python benchmarks/reaccumulate.py [--n 10000] [--t-ff 10] [--merge]
+
+Measured (this machine, 2 cores shared with other jobs, NUMBA_NUM_THREADS=1, defaults):
+N = 1e4, 10 t_ff: 1821 steps, CPU time 162 s of the process (wall 597 s at load average 6.4);
+the cloud falls back into one cluster (M_lr/M = 1). Per step ~60 % REBOUND's tree collision
+search, ~40 % the kdtree gravity.
 """
 
 from __future__ import annotations
