@@ -274,13 +274,77 @@ class PlanarShock2(PlanarShockProblem):
 
 @register
 class PlanarShock5(PlanarShockProblem):
-    """Impact regime: 5 km/s (p = 167 GPa, rho/rho0 = 1.93). Same tolerances as the
-    weak shocks: the linear Us-up Hugoniot is the EOS's own reference curve."""
+    """Impact regime: up = 5 km/s (p = 167 GPa, rho/rho0 = 1.93) as a symmetric collision:
+    two olivine columns (``nx`` layers each) meet at +-up, so the contact is at rest by
+    symmetry and a shock with particle velocity up runs into each (no piston: at 5 km/s
+    target particles jet back through a piston of fixed particles, which leaves the
+    shocked state 3-5 % slow). Measured in the right column: front = the -up/2 crossing,
+    moving at Us - up in this frame; pressure and density as the mean between the contact
+    and the front. Same tolerances as the weak shocks."""
 
     name = "planar_shock_5kms"
-    description = "piston at 5 km/s into olivine (impact regime, 167 GPa)"
+    description = "symmetric collision at +-5 km/s (impact regime, 167 GPa)"
     up = 5000.0
+    nx = 100
     slow = True
+
+    def setup(self, engine):
+        mat = self.physics(self.material())
+        pos, layer = column(2 * self.nx, self.dx, SHOCK_WIDTH)
+        self.layer = layer
+        vel = np.zeros_like(pos)
+        vel[:, 0] = np.where(layer < self.nx, self.up, -self.up)
+        self.shock = hugoniot.shock_state(self.up, self.material())
+        w = SHOCK_WIDTH * self.dx
+        L = 2 * self.nx * self.dx
+        s = make_setup(pos, self.dx, mat, velocity=vel, periodic=(False, True, True),
+                       box=((-L, 0.0, 0.0), (2 * L, w, w)))
+        t_end = 0.75 * self.nx * self.dx / self.shock.us
+        return s, {"t_end": t_end, "n_snapshots": 15}, None
+
+    def front(self, snap: Snapshot) -> tuple[float, int]:
+        """(position of the -up/2 crossing in the right column, its layer index)."""
+        n2 = 2 * self.nx
+        vx = layer_means(snap.velocity[:, 0], self.layer, n2)
+        xl = layer_means(snap.position[:, 0], self.layer, n2)
+        right = np.arange(n2) >= self.nx
+        above = np.flatnonzero(right & (vx >= -0.5 * self.up))
+        k = int(above.max()) if above.size else self.nx
+        if k + 1 >= n2:
+            return float(xl[-1]), k
+        f = (vx[k] + 0.5 * self.up) / (vx[k] - vx[k + 1])
+        return float(xl[k] + f * (xl[k + 1] - xl[k])), k
+
+    def evaluate(self, snapshots, result, setup):
+        t_end = snapshots[-1].time
+        ts, xs = [], []
+        for snap in snapshots:
+            if snap.time < 0.25 * t_end:
+                continue
+            x, _ = self.front(snap)
+            ts.append(snap.time)
+            xs.append(x)
+        us = np.polyfit(ts, xs, 1)[0] + self.up if len(ts) >= 3 else np.nan
+        final = snapshots[-1]
+        _, k = self.front(final)
+        lo, hi = self.nx + 6, k - 8
+        sel = (self.layer >= lo) & (self.layer <= hi)
+        if final.pressure is not None and sel.sum() > 0:
+            p = float(np.mean(final.pressure[sel]))
+        else:  # engine records no pressure: the table's EOS at its density and energy
+            p = float(np.mean(eos.pressure(final.density[sel], final.energy[sel], self.material()))) \
+                if sel.sum() else np.nan
+        rho = float(np.mean(final.density[sel])) if sel.sum() else np.nan
+        s = self.shock
+        n2 = 2 * self.nx
+        self.artifacts = {"kind": "shock", "up": self.up, "us": us, "p": p, "rho": rho,
+                          "us_expected": s.us, "p_expected": s.pressure, "rho_expected": s.density,
+                          "profile_x_m": layer_means(final.position[:, 0], self.layer, n2),
+                          "profile_v_m_s": layer_means(final.velocity[:, 0], self.layer, n2) + self.up,
+                          "profile_t_s": final.time}
+        return [self.record("shock_speed_m_s", us, s.us, self.tol_us),
+                self.record("pressure_Pa", p, s.pressure, self.tol_p),
+                self.record("density_kg_m3", rho, s.density, self.tol_rho)]
 
 
 # --------------------------------------------------------------------------- lithostatic sphere
