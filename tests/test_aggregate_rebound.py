@@ -20,10 +20,7 @@ from rubblebridge.pebbles import PebbleOptions, sample_pebbles
 
 pytest.importorskip("rebound")
 
-try:
-    from conformance import AggregatorConformance
-except ImportError:  # pragma: no cover
-    AggregatorConformance = None
+from rubblebridge.testing import AggregatorConformance
 
 SUMMARY_KEYS = ("packing_fraction", "packing_fraction_rcp_estimate", "ke_over_pe", "max_overlap_rel", "max_overlap_rel_before_cleanup",
                 "coordination_number", "n_pebbles", "radius_m", "t_settle_s", "t_ff_s", "wall_time_s",
@@ -57,7 +54,10 @@ def test_small_aggregation_settles(small):
     for k in PROFILE_KEYS:
         assert len(agg.profiles[k]) == 25, k
     assert s["settled"] == 1
-    assert s["ke_over_pe"] < rubblebridge.backend("aggregator", "rebound").options.ke_over_pe_max
+    o = rubblebridge.backend("aggregator", "rebound").options
+    assert s["ke_over_pe"] < o.rattle_factor * s["rattle_floor_over_pe"]
+    # a settled pile cannot be quieter than its own resting-contact rattle
+    assert s["ke_over_rattle_floor"] > 1.0
     assert s["vmax_over_vesc"] < 0.05
     assert s["max_overlap_rel"] <= 1e-3 * (1 + 1e-9)
     assert max_overlap(agg.position, agg.radius) / peb.radius.min() <= 1e-3 * (1 + 1e-9)
@@ -209,6 +209,45 @@ def test_unsettled_run_fails_clearly(tmp_path):
     assert agg.summary["settled"] == 0 and agg.n == 60
 
 
+def test_elastic_pile_stalls_early(tmp_path):
+    """Physics broken on purpose (restitution 1, no friction: nothing dissipates the collapse):
+    the KE stays near virial, no segment is quiet, and the run fails after stall_window t_ff
+    (measured 5.9 t_ff), long before t_max = 30, naming the stall."""
+    peb = pebbles(60, seed=1)
+    opts = dict(restitution=1.0, friction=0.0, stall_window=2.0, t_max=30.0)
+    with pytest.raises(SolverError, match="stalled at t = ") as e:
+        rubblebridge.backend("aggregator", "rebound", **opts).aggregate(
+            peb, StageContext(workdir=tmp_path / "a", seed=1, progress=False))
+    t_stop = float(str(e.value).split("stalled at t = ")[1].split()[0])
+    assert 2.0 <= t_stop < 10.0  # the cloud's elastic breathing (~t_ff) can delay the flat-KE test
+    # the same pebbles with the default inelastic contacts settle
+    agg = rubblebridge.backend("aggregator", "rebound", **FAST).aggregate(
+        peb, StageContext(workdir=tmp_path / "b", seed=1, progress=False))
+    assert agg.summary["settled"] == 1
+
+
+def test_state_saves_and_restores_itself(tmp_path):
+    """The loop state round-trips through its checkpoint file field by field."""
+    from rubblebridge.pile import SettleRule
+    from rubblebridge_rebound.state import AggregationState
+
+    rng = np.random.default_rng(0)
+    st = AggregationState.start("abc", rng.normal(size=(7, 3)), rng.normal(size=(7, 3)), [0.0, 0.0, 1e-4])
+    st.k, st.n_coll, st.ov_run, st.archive = 12, 345, 0.25, "snap.bin"
+    st.escaped[3] = True
+    st.x_prev = rng.normal(size=(7, 3))
+    st.record(t=1.0, ke=2e-4, floor=3e-5, vmax=float("inf"), vbulk=0.1, vinst=0.2, ov=0.01)
+    st.monitor.update(SettleRule(window=3, vmax=1.0, floor_factor=10.0), 2e-4, 3e-5, 0.1)
+    st.save(tmp_path / "s.npz")
+    again = AggregationState.load(tmp_path / "s.npz")
+    for f in ("k", "n_coll", "n_slide", "ov_run", "archive", "fingerprint", "frame_t", "wall"):
+        assert getattr(again, f) == getattr(st, f) and type(getattr(again, f)) is type(getattr(st, f)), f
+    for f in ("ids", "x_all", "v_all", "escaped", "omega", "x_prev", "com_prev", "frame_o", "frame_v"):
+        np.testing.assert_array_equal(getattr(again, f), getattr(st, f))
+    assert again.monitor == st.monitor
+    assert np.isnan(again.hist["vmax"][0]) and again.hist["ke"] == st.hist["ke"]
+
+
 def test_unbound_pebbles_escape_and_are_kept(tmp_path):
     """A hot cloud (|v| ~ v_esc) loses pebbles; they leave the integration but stay in the result."""
     probe = pebbles(80, seed=5)
@@ -232,6 +271,9 @@ def test_unbound_pebbles_escape_and_are_kept(tmp_path):
     ("dt_factor", 0, r"dt_factor = 0"),
     ("settle_window", 50.0, r"settle_window = 50.0: must be < t_max"),
     ("box_factor", 3.0, r"box_factor = 3.0: must exceed"),
+    ("rattle_factor", 0.5, r"rattle_factor = 0.5: must be > 1"),
+    ("stall_window", 0.2, r"stall_window = 0.2: must be 0 or >= settle_window = 0.5"),
+    ("plateau_drop", 1.0, r"plateau_drop = 1.0: must be > 0"),
 ])
 def test_options_validated(key, value, match):
     with pytest.raises(InputError, match=match):
@@ -249,10 +291,10 @@ def test_figures(small, tmp_path):
     assert idx.size > 5 and np.all(rc <= agg.radius[idx])
 
 
-if AggregatorConformance is not None:
-    class TestReboundConformance(AggregatorConformance):
-        backend_name = "rebound"
-        options = dict(FAST)
+class TestReboundConformance(AggregatorConformance):
+    backend_name = "rebound"
+    options = dict(FAST)
+    checkpoint_options = {"checkpoint_interval": 0.5}
 
 
 @pytest.mark.slow
@@ -274,3 +316,24 @@ def test_2000_pebbles_alpha_2_5(tmp_path):
     assert 0.5 <= s["packing_fraction"] <= 0.7
     # friction keeps the pile below the frictionless random close packing of these radii
     assert s["packing_fraction"] < s["packing_fraction_rcp_estimate"]
+
+
+@pytest.mark.parametrize("alpha, r_min, r_max, n_steps_max", [
+    (4.0, 3.0, 9.0, 60_000),       # issue 15: KE/|PE| 1.1e-4 at 30 t_ff, over the old fixed 1e-4
+    (4.0, 20.58, 32.8, 40_000),    # MODEL §11 matrix: the highest floor (KE/|PE| ~2e-4)
+    # MODEL §11 matrix: the broadest sizes, the lowest floor (KE/|PE| ~1e-5)
+    pytest.param(1.95, 6.86, 82.0, 200_000, marks=pytest.mark.slow),
+])
+def test_matrix_cases_settle_with_defaults(tmp_path, alpha, r_min, r_max, n_steps_max):
+    """300 pebbles of MODEL §11's extreme parameter sets (and issue 15's alpha 4 / 3-9 m) settle
+    with default options, just above the pile's own rattle floor (1.5-2.5x measured), within ~10 t_ff.
+    ~1 s each for the first two, ~9 s the third (measured: 2.1, 2.1, 6.8 t_ff)."""
+    peb = pebbles(300, alpha=alpha, r_min=r_min, r_max=r_max, seed=5)
+    s = rubblebridge.backend("aggregator", "rebound").aggregate(
+        peb, StageContext(workdir=tmp_path, seed=5, progress=False)).summary
+    print({k: s[k] for k in ("t_settle_t_ff", "ke_over_pe", "ke_over_rattle_floor", "vmax_bulk_over_vesc",
+                             "packing_fraction", "n_steps", "wall_time_s")})
+    assert s["settled"] == 1 and s["n_escaped"] == 0
+    assert s["ke_over_rattle_floor"] > 1.0  # a resting pile cannot be quieter than its rattle floor
+    assert 1.0 < s["t_settle_t_ff"] < 10.0 and s["n_steps"] < n_steps_max
+    assert 0.5 < s["packing_fraction"] < s["packing_fraction_rcp_estimate"]

@@ -11,7 +11,9 @@ SI units throughout (``sim.G`` = G in m^3 kg^-1 s^-2). Time unit of the
 options: the cloud's free-fall time t_ff = sqrt(R_cloud^3 / (G M)).
 
 See :mod:`rubblebridge_rebound.engine` for the algorithm (time step, settle
-criterion, overlap handling, escapers, checkpoints).
+criterion at the pile's own resting-contact rattle floor, overlap handling,
+escapers, checkpoints) and :mod:`rubblebridge_rebound.state` for the loop state
+that checkpoints itself.
 """
 
 from __future__ import annotations
@@ -57,8 +59,23 @@ class ReboundOptions(Options):
     separation_rate: float = opt(0.02, ge=0.0, doc="REBOUND minimum_collision_velocity in units of 1/dt: "
                                                "colliding pairs separate at least at rate * overlap / dt", unit="1")
     project_above: float = opt(0.05, gt=0.0, doc="overlap / r_min that triggers the in-run push-apart", unit="1")
-    ke_over_pe_max: float = opt(1e-4, gt=0.0,
-                                doc="settled: internal kinetic energy / |potential energy| below this", unit="1")
+    ke_over_pe_max: float | None = opt(None, gt=0.0,
+                                       doc="settled: internal kinetic energy / |potential energy| below this; "
+                                           "None: below rattle_factor x the pile's resting-contact rattle floor",
+                                       unit="1")
+    rattle_factor: float = opt(5.0, gt=1.0,
+                               doc="settled: internal kinetic energy below this multiple of the rattle floor "
+                                   "sum 0.5 m (a dt)^2 of hard spheres resting in contact, a = |g| + load / m "
+                                   "(measured each segment from the pile's own gravity; settled piles sit at "
+                                   "1.5-3 x)", unit="1")
+    plateau_drop: float = opt(0.2, gt=0.0, lt=1.0,
+                              doc="settled: the kinetic energy no longer falls: its median over the second half "
+                                  "of the settle window is at least (1 - plateau_drop) x that of the first half",
+                              unit="1")
+    stall_window: float = opt(5.0, ge=0.0,
+                              doc="fail early when no segment was quiet for this long while neither the kinetic "
+                                  "energy nor the bulk speed falls any more (a pile that will not settle); 0: never",
+                              unit="t_ff")
     vmax_over_vesc_max: float = opt(0.05, gt=0.0,
                                     doc="settled: no pebble moved (relative to the rigid motion of the pile) "
                                         "faster than this fraction of the escape speed over a segment", unit="1")
@@ -66,7 +83,8 @@ class ReboundOptions(Options):
                                  doc="settled: the pebbles moving faster than vmax_over_vesc_max hold at most "
                                      "this mass fraction (small rattlers caged in the voids of large pebbles); "
                                      "0: no pebble at all", unit="1")
-    settle_window: float = opt(0.5, gt=0.0, doc="both settle conditions must hold this long", unit="t_ff")
+    settle_window: float = opt(0.5, gt=0.0, doc="settled: the kinetic energy and speed conditions hold this long "
+                                                "in a row, with no decay of the kinetic energy", unit="t_ff")
     t_max: float = opt(30.0, gt=0.0, doc="give up after this simulated time", unit="t_ff")
     allow_unsettled: bool = opt(False, doc="return the aggregate at t_max instead of failing")
     overlap_tolerance: float = opt(1e-3, gt=0.0, lt=0.5,
@@ -90,6 +108,9 @@ class ReboundOptions(Options):
                              f"segment = {self.segment}")
         if self.settle_window >= self.t_max:
             raise InputError(f"aggregator.settle_window = {self.settle_window}: must be < t_max = {self.t_max}")
+        if 0.0 < self.stall_window < self.settle_window:
+            raise InputError(f"aggregator.stall_window = {self.stall_window}: must be 0 or >= settle_window "
+                             f"= {self.settle_window}")
 
 
 class ReboundAggregator(AggregatorBackend):
