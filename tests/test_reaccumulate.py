@@ -320,3 +320,17 @@ def test_campaign_reports_qstar_d_with_the_stage_and_qstar_s_without(tmp_path, m
             assert "Q*_S (same members" in cmod.report(res)
         csv = (tmp_path / f"c{on}" / f"c{on}_figures" / "mlr_vs_q.csv").read_text()
         assert ("re-accumulation of the fragments" in csv) == on
+
+
+def test_merging_pairs_each_body_at_most_once_per_segment():
+    """A chain 0-1-2-3 of slow contacts (body 2 heaviest) merges pair by pair, heaviest pair first:
+    (1, 2) then (0, 3) cannot pair (not in contact), so one segment merges only (1, 2) and leaves
+    0 and 3 for later, instead of collapsing the whole chain into one sphere at once."""
+    pytest.importorskip("rebound")
+    from rubblebridge_rebound.reaccumulate import _matching
+
+    m = np.array([1.0, 2.0, 5.0, 1.0])
+    got = _matching(np.array([[0, 1], [1, 2], [2, 3]]), m)
+    assert got.tolist() == [[1, 2]]
+    got = _matching(np.array([[0, 1], [2, 3]]), m)
+    assert sorted(got.tolist()) == [[0, 1], [2, 3]]

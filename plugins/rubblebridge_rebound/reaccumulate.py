@@ -22,7 +22,8 @@ Algorithm (SI units; t_ff, R: the target's free-fall time and radius, from the h
   carry momentum away; the frame offset is kept, results are in the hand-off frame);
   with ``merge``, touching pairs (surface gap below ``contact_gap`` r_min) slower than their
   mutual escape speed sqrt(2 G (m1 + m2) / (r1 + r2)) merge into one sphere (mass, momentum
-  and volume conserved, at their centre of mass; chains merge at once); bodies leave the
+  and volume conserved, at their centre of mass; each body at most once per segment, heaviest
+  pairs first, so a touching chain grows pair by pair); bodies leave the
   integration when unbound from the integrated mass (point-mass estimate) and moving
   outward, both about the centre of mass of the integrated bodies and about that of the
   largest cluster of touching bodies (a fast projectile drags the overall centre of mass),
@@ -192,6 +193,22 @@ def _atomic_savez(path: Path, **arrays) -> None:
     os.replace(tmp, path)
 
 
+def _matching(pairs: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """A greedy matching of candidate merge pairs, heaviest pairs first: each body merges at
+    most once per segment, so a chain of touching bodies grows pair by pair instead of
+    collapsing into one sphere at its centre of mass at once."""
+    if pairs.size == 0:
+        return pairs.reshape(0, 2)
+    order = np.argsort(-(m[pairs[:, 0]] + m[pairs[:, 1]]), kind="stable")
+    used = np.zeros(m.size, bool)
+    keep = []
+    for a, b in pairs[order]:
+        if not (used[a] or used[b]):
+            used[a] = used[b] = True
+            keep.append((a, b))
+    return np.array(keep, np.int64).reshape(-1, 2)
+
+
 class _Loop:
     """The state carried between segments (body table, sim order, frame, history)."""
 
@@ -334,7 +351,7 @@ def run_reaccumulation(ho, opts, ctx):
                     i, j = p[:, 0], p[:, 1]
                     dv = np.linalg.norm(v[i] - v[j], axis=1)
                     slow = dv * dv < 2.0 * G * (m[i] + m[j]) / (r[i] + r[j])
-                    p = p[slow]
+                    p = _matching(p[slow], m)
                 if p.size:
                     lab = components(ids.size, p)
                     k = int(lab.max()) + 1
