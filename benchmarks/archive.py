@@ -6,7 +6,10 @@ Writes a trajectory of ``--snapshots`` snapshots of ``--n`` particles (position,
 density, energy, damage, pressure, plastic strain, eroded: 13 float64 columns, the fields a
 MACHDYN/reference run stores) through :class:`rubblebridge.archive.Archive`, times every
 ``append_snapshot`` and the final packing into the main file (the impact stage's completion),
-then reads the last snapshot back. Prints first/last/median write times and their ratio.
+then reads the last snapshot back. Prints first/last/median write times and their ratio, and an
+interleaved A/B (one more snapshot into the full archive vs into one holding a single snapshot,
+alternately, so that a shared machine's changing load cancels): the ratio of their medians is
+the growth of the write cost with what is stored.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=200_000, help="particles")
     ap.add_argument("--snapshots", type=int, default=100, help="snapshots after the first")
     ap.add_argument("--dir", default=None, help="where to write (default: a temporary folder)")
+    ap.add_argument("--ab", type=int, default=30, help="interleaved A/B repetitions (1 vs --snapshots stored)")
     a = ap.parse_args()
     root = Path(a.dir or tempfile.mkdtemp(prefix="rb_archive_bench_"))
     root.mkdir(parents=True, exist_ok=True)
@@ -54,6 +58,18 @@ def main() -> None:
         t0 = time.perf_counter()
         arc.append_snapshot(s)
         times.append(time.perf_counter() - t0)
+    # interleaved A/B (cancels the drift of a shared machine's load): one more snapshot into this
+    # archive (101 stored) and into an archive holding 1, each taken back after timing
+    small = Archive(root / "small.h5md")
+    small.start_trajectory(body, snap(0))
+    big_t, small_t = [], []
+    for rep in range(a.ab):
+        for arc_, n_keep, out in ((arc, a.snapshots + 1, big_t), (small, 1, small_t)):
+            s = snap(a.snapshots + 1 + rep)
+            t0 = time.perf_counter()
+            arc_.append_snapshot(s)
+            out.append(time.perf_counter() - t0)
+            arc_.truncate_trajectory(n_keep)
     t0 = time.perf_counter()
     arc.pack_trajectory()
     t_pack = time.perf_counter() - t0
@@ -70,7 +86,11 @@ def main() -> None:
     print(f"  start_trajectory (static fields + snapshot 0): {t_start:.3f} s")
     print(f"  append_snapshot: first {t[0]:.3f} s, last {t[-1]:.3f} s, median {np.median(t):.3f} s, "
           f"max {t.max():.3f} s, mean of last 10 / first 10 = {t[-10:].mean() / t[:10].mean():.2f}")
-    print(f"  last / first = {t[-1] / t[0]:.2f}  (criterion <= 1.5)")
+    print(f"  last / first = {t[-1] / t[0]:.2f}  (criterion <= 1.5); trend of the append time: "
+          f"{np.polyfit(np.arange(len(t)), t, 1)[0] * 1e3:+.3f} ms per stored snapshot (on a shared machine "
+          "both follow the load; the interleaved A/B below does not)")
+    print(f"  interleaved A/B, {a.ab} pairs: append with {a.snapshots + 1} stored {np.median(big_t):.3f} s, with 1 "
+          f"stored {np.median(small_t):.3f} s (medians): ratio {np.median(big_t) / np.median(small_t):.2f}")
     print(f"  pack_trajectory (once, at the end of the impact stage): {t_pack:.2f} s "
           f"({mb * (a.snapshots + 1) / t_pack:.0f} MB/s)")
     print(f"  read + verify the last snapshot: {t_read:.3f} s")
