@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/archive.py [--n 200000] [--snapshots 100] [--dir DIR]
 
 Writes a trajectory of ``--snapshots`` snapshots of ``--n`` particles (position, velocity,
-density, energy, damage, pressure, plastic strain, eroded: 13 float64 columns, the fields a
+density, energy, damage, pressure, plastic strain, eroded: 12 float64 columns, the fields a
 MACHDYN/reference run stores) through :class:`rubblebridge.archive.Archive`, times every
 ``append_snapshot`` and the final packing into the main file (the impact stage's completion),
 then reads the last snapshot back. Prints first/last/median write times and their ratio, and an
@@ -80,7 +80,7 @@ def main() -> None:
     t0 = time.perf_counter()
     checked = arc.verify()  # every checksum: what `info --check` and a rerun's stage check read
     t_verify = time.perf_counter() - t0
-    mb = 13 * 8 * n / 1e6
+    mb = 12 * 8 * n / 1e6
     t = np.array(times)
     print(f"archive benchmark: {n} particles x {a.snapshots + 1} snapshots ({mb:.1f} MB per snapshot) in {root}")
     print(f"  start_trajectory (static fields + snapshot 0): {t_start:.3f} s")
