@@ -14,7 +14,8 @@ machine the process CPU time is the cost on an idle core (wall time grows with t
 Measured (this machine, 2 cores shared with other jobs, NUMBA_NUM_THREADS=1, defaults):
 N = 1e4, 10 t_ff: 1821 steps, CPU time 162 s of the process (wall 597 s at load average 6.4);
 the cloud falls back into one cluster (M_lr/M = 1). Per step ~60 % REBOUND's tree collision
-search, ~40 % the kdtree gravity.
+search, ~40 % the kdtree gravity. With --merge: 9884 merges, 116 bodies left in one cluster,
+CPU time 5.9 s (wall 12 s).
 """
 
 from __future__ import annotations
