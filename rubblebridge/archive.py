@@ -450,13 +450,8 @@ class Archive:
         g.attrs["complete"] = bool(complete)
         g.attrs["config_hash"] = config_hash
         g.attrs["written"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-        if complete and stage == TRAJECTORY_STAGE and "particles/trajectory/position" in f:
-            p = f["particles/trajectory"]
-            n = int(p["position/step"].shape[0])
-            g.attrs["trajectory_snapshots"] = n
-            if n:
-                g.attrs["trajectory_last_step"] = int(p["position/step"][n - 1])
-                g.attrs["trajectory_last_time_s"] = float(p["position/time"][n - 1])
+        if complete and stage == TRAJECTORY_STAGE:
+            self._commit_trajectory(f, g)
         s = g.create_group("summary")
         for k, v in summary.items():
             if v is None:
@@ -468,6 +463,18 @@ class Archive:
         for k, v in (extra or {}).items():
             write_object(g.create_group(k), v)
         _seal_group(g)
+
+    @staticmethod
+    def _commit_trajectory(f: h5py.File, g: h5py.Group) -> None:
+        """Record in the stage group ``g`` how many snapshots the (packed) trajectory holds."""
+        if "particles/trajectory/position" not in f:
+            return
+        p = f["particles/trajectory"]
+        n = int(p["position/step"].shape[0])
+        g.attrs["trajectory_snapshots"] = n
+        if n:
+            g.attrs["trajectory_last_step"] = int(p["position/step"][n - 1])
+            g.attrs["trajectory_last_time_s"] = float(p["position/time"][n - 1])
 
     def invalidate_from(self, stage: str) -> None:
         """Delete the outputs of ``stage`` and every later stage."""
@@ -527,10 +534,7 @@ class Archive:
                 read_object(g["output"], w)
             committed = g.attrs.get("trajectory_snapshots")
             if committed is not None:
-                n = self._check_trajectory(f, full=full)
-                if n != int(committed):
-                    raise ArchiveError(f"{w}: /particles/trajectory holds {n} snapshots, the {stage} stage "
-                                       f"committed {int(committed)}")
+                n = self._check_trajectory(f, full=full, expect=(stage, int(committed)))
                 if n:
                     last = self._snapshot_in(f, n - 1)
                     if last.step != int(g.attrs["trajectory_last_step"]) or \
@@ -818,12 +822,18 @@ class Archive:
         _seal_group(p)
         return True
 
-    def _check_trajectory(self, f: h5py.File, full: bool = False) -> int:
-        """Check the trajectory's structure (and with ``full`` every row); returns its length."""
+    def _check_trajectory(self, f: h5py.File, full: bool = False, expect: tuple[str, int] | None = None) -> int:
+        """Check the trajectory's structure (and with ``full`` every row); returns its length.
+        ``expect``: (stage, snapshot count it committed)."""
         w = self._where()
         p = f.get("particles/trajectory")
         if p is None:
             raise ArchiveError(f"{w}: /particles/trajectory is missing")
+        if expect is not None and "position" in p:
+            n = self._length(f)
+            if n != expect[1]:
+                raise ArchiveError(f"{w}: /particles/trajectory holds {n} snapshots, the {expect[0]} stage "
+                                   f"committed {expect[1]}")
         _check_group(f["particles"], w)
         _check_group(p, w)
         for name in _STATIC_FIELDS:
@@ -856,11 +866,19 @@ class Archive:
         return int(p["position/step"].shape[0])
 
     def write_timeseries(self, series: Mapping[str, np.ndarray]) -> None:
-        """Solver time series as H5MD observables (``time_s`` is the time axis)."""
+        """Solver time series as H5MD observables (``time_s`` is the time axis). When the impact
+        stage is already marked complete (an importer writes it first), this last write also packs
+        and commits the trajectory."""
         if not series:
             return
         t = np.asarray(series.get("time_s", np.arange(len(next(iter(series.values()))))), float)
+        packed = False
         with self.transaction() as f:
+            g = f.get(f"stages/{TRAJECTORY_STAGE}")
+            if g is not None and bool(g.attrs.get("complete", False)) and self._pack(f):
+                packed = True
+                self._commit_trajectory(f, g)
+                _seal_group(g)
             if "observables" in f:
                 del f["observables"]
             o = f.create_group("observables")
@@ -872,6 +890,8 @@ class Archive:
                     _seal_dataset(g.create_dataset(ds, data=data), data)
                 _seal_group(g)
             _seal_group(o)
+        if packed:
+            self._remove_live()
 
     def _read_observables(self, f: h5py.File) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}

@@ -233,3 +233,22 @@ def test_sigkill_while_packing_leaves_every_snapshot(tmp_path):
         np.testing.assert_allclose(a.snapshot(-1).position - a.snapshot(0).position, 5.0, atol=1e-9)
         path.unlink()
     assert any(layouts)  # at least one kill landed before the packed file was committed
+
+
+def test_importer_order_packs_and_commits_at_the_time_series(tmp_path):
+    """An importer writes the impact stage first, then the snapshots, then the time series:
+    that last write packs and commits the trajectory, so a dropped snapshot is detected."""
+    a = Archive(tmp_path / "imp.h5md")
+    b = _body()
+    a.write_stage("impact", {"setup": "x"}, {"solver": "lammps-import"}, "lammps-import")
+    a.start_trajectory(b, _snap(b, 0, 0.0))
+    for k in (1, 2):
+        a.append_snapshot(_snap(b, k, 1e-3 * k))
+    assert a.snapshot_dir.exists()
+    a.write_timeseries({"time_s": np.array([0.0, 1e-3, 2e-3]), "e_kin_J": np.ones(3)})
+    assert not a.snapshot_dir.exists() and a.n_snapshots() == 3
+    assert a.stage_problem("impact") is None
+    with h5py.File(a.path, "r+") as f:
+        for k in ("step", "time", "value"):
+            f["particles/trajectory/position"][k].resize(2, axis=0)
+    assert "committed 3" in a.stage_problem("impact")
