@@ -85,15 +85,17 @@ def main(argv=None) -> int:
     ap.add_argument("--ranks", type=int, default=0, help="also run lammps-rubble under mpirun -np RANKS")
     ap.add_argument("--gravity", action="store_true", help="gravity share with the refresh policy")
     ap.add_argument("--skip-reference", action="store_true")
+    ap.add_argument("--skip-smd", action="store_true")
     a = ap.parse_args(argv)
     setup = porous_body(a.n)
     print(f"porous body: {setup.body.n} particles, 5 km/s, h = dx, gravity off")
     rub = run("lammps-rubble", setup, a.steps)
     print(f"lammps-rubble   {rub['particle_steps_per_s']:.3g} particle-steps/s ({a.steps} steps, "
           f"{rub['wall_run_s']:.1f} s)")
-    smd = run("lammps-smd", setup, a.steps)
-    print(f"lammps-smd      {smd['particle_steps_per_s']:.3g} particle-steps/s  -> ratio rubble/smd "
-          f"{rub['particle_steps_per_s'] / smd['particle_steps_per_s']:.2f}")
+    if not a.skip_smd:
+        smd = run("lammps-smd", setup, a.steps)
+        print(f"lammps-smd      {smd['particle_steps_per_s']:.3g} particle-steps/s  -> ratio rubble/smd "
+              f"{rub['particle_steps_per_s'] / smd['particle_steps_per_s']:.2f}")
     if not a.skip_reference:
         ref = run("reference", setup, a.ref_steps)
         print(f"reference       {ref['particle_steps_per_s']:.3g} particle-steps/s ({a.ref_steps} steps) -> "
@@ -117,12 +119,16 @@ def main(argv=None) -> int:
         fin = rg["snaps"][-1]
         exact, _ = rubblebridge.backend("gravity", "kdtree", theta=0.3, t_ramp=0.0).compute(fin.position,
                                                                                             setup.body.mass)
-        err = np.abs(fin.gravity_acceleration - exact).max() / np.abs(exact).max()
         fresh, _ = grav.compute(fin.position, setup.body.mass)
-        err_tree = np.abs(fresh - exact).max() / np.abs(exact).max()
-        print(f"gravity (kdtree, refresh {rg['summary'].get('gravity_refreshes')}/{s.get('gravity_calls')} calls): "
-              f"share of run {s.get('gravity_share_of_run', 0):.3f}; held field vs fresh theta 0.3: "
-              f"{err:.2e} of max |a| (the tree itself at theta 0.6: {err_tree:.2e})")
+        amax = np.abs(exact).max()
+        stale = np.linalg.norm(fin.gravity_acceleration - fresh, axis=1) / amax
+        mass = setup.body.mass
+        rms = np.sqrt(np.sum(mass * stale**2) / mass.sum())
+        err_tree = np.abs(fresh - exact).max() / amax
+        print(f"gravity (kdtree, {s.get('gravity_refreshes')} evaluations in {s.get('gravity_calls')} calls): "
+              f"share of run {s.get('gravity_share_of_run', 0):.3f}; held field vs a fresh evaluation at the end, "
+              f"in units of max |a|: max {stale.max():.2e}, mass-weighted rms {rms:.2e}, 99th percentile "
+              f"{np.percentile(stale, 99):.2e} (the tree itself vs theta 0.3: {err_tree:.2e})")
     return 0
 
 

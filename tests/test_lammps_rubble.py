@@ -256,3 +256,27 @@ def test_no_compiler_means_unavailable_and_exit_2(tmp_path):
         pytest.fail("validate --set missing")
     assert p.returncode == 2, p.stdout + p.stderr
     assert "lammps-smd" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.slow
+def test_export_runs_standalone_under_mpirun(tmp_path):
+    """export (plugin + plugin load) -> mpirun -np 2 lmp -in in.impact, no Python: lands on every
+    snapshot time and ends where the serial Python-API run ends (no gravity)."""
+    from rubblebridge_lammps.export import export_lammps, import_dumps
+    from rubblebridge_lammps.options import LammpsRubbleOptions
+
+    setup = porous_impact(radius_dx=5.0)
+    opts = LammpsRubbleOptions(t_end=4 * 5.0 / OLIVINE.C1, n_snapshots=4)
+    api, _ = run("lammps-rubble", setup, {"t_end": opts.t_end, "n_snapshots": 4}, tmp_path)
+    out = tmp_path / "export"
+    files = export_lammps(setup, opts, None, out)
+    assert (out / "rubble.so").exists() and "plugin load ./rubble.so" in (out / "in.impact").read_text()
+    p = subprocess.run([str(BIN / "mpirun"), "-np", "2", str(BIN / "lmp"), "-in", "in.impact", "-screen", "none"],
+                       cwd=out, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:] + (out / "log.lammps").read_text()[-3000:]
+    snaps = import_dumps([out / "dump.impact.lammpstrj"], tmp_path / "imported.h5md")
+    assert [s.time for s in snaps] == pytest.approx([s.time for s in api], rel=1e-12)
+    a, b = api[-1], snaps[-1]
+    assert np.abs(a.position - b.position).max() <= 1e-6 * np.abs(a.position).max()
+    assert np.abs(a.plastic_strain - b.plastic_strain).max() <= 1e-6 * np.abs(a.plastic_strain).max()
+    assert len(files) >= 6

@@ -102,10 +102,11 @@ def rubble_export_commands(setup: ImpactSetup, options, *, data_name: str = "imp
     c.append(rubble.fix_command(setup, options))
     fcols = " ".join(f"f_{rubble.FIX}[{rubble.COL[k] + 1}]" for k in RUBBLE_COLS)
     cols = f"id type mass x y z vx vy vz {fcols}"
-    dump = (f"write_dump all custom {DUMP_NAME} {cols} modify sort id format float %.17g append yes")
+    first = f"write_dump all custom {DUMP_NAME} {cols} modify sort id format float %.17g"
+    dump = f"{first} append yes"
     c += [f"variable rbt equal f_{rubble.FIX}[1]",
           "thermo_style custom step dt v_rbt", "thermo_modify lost ignore norm no flush yes", "thermo 100",
-          "run 0 post no", dump, f"print \"${{rbt}}\" file {TIMES_NAME} screen no"]
+          "run 0 post no", first, f"print \"${{rbt}}\" file {TIMES_NAME} screen no"]
     if n_steps is not None:
         c += [f"run {int(n_steps)} pre no post no", dump, f"print \"${{rbt}}\" append {TIMES_NAME} screen no"]
     else:
@@ -203,7 +204,7 @@ fields for 'rubblebridge import lammps').
 Run:   lmp -in in.impact
        mpirun -np 4 lmp -in in.impact
 
-Output: {DUMP_NAME} (every {_dump_every(setup, layout, solver_options) if dump_every is None else dump_every} steps),
+Output: {DUMP_NAME} ({_dump_text(setup, layout, solver_options, dump_every)}),
         {TIMES_NAME} (elapsed simulated time of each dump, s), final.lammpstrj, log.lammps.
         MACHDYN's thermo 'time' is wrong under fix smd/adjust_dt; use {TIMES_NAME} / v_rbt.
 Import: rubblebridge import lammps {DUMP_NAME} --output run.h5md
@@ -307,6 +308,12 @@ def read_dumps(dump_paths: Iterable[str | Path]) -> list[Snapshot]:
                                       damage=np.clip(d.get("c_rbdam", np.zeros(n)), 0, 1),
                                       eroded=np.zeros(n, bool)))
     return snaps
+
+
+def _dump_text(setup: ImpactSetup, layout: script.Layout, options, dump_every: int | None) -> str:
+    if layout.pair == "rubble":
+        return f"a frame at each of the {options.n_snapshots} snapshot times, landed on exactly"
+    return f"every {_dump_every(setup, layout, options) if dump_every is None else dump_every} steps"
 
 
 def _rubble_col_numbers() -> list[int]:

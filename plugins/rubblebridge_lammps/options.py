@@ -102,6 +102,9 @@ class LammpsRubbleOptions(LammpsCommonOptions):
     dt_force: float = opt(0.25, ge=0.0, doc="acceleration criterion dt <= k sqrt(h/|a|) (0 = off)")
     erosion: bool = opt(True, doc="remove particles whose geometric strain exceeds the material's eps_ero")
     gravity_refresh: float = opt(0.05, gt=0.0, le=10.0,
-                                 doc="re-evaluate self-gravity when a particle moved more than this many h "
-                                     "(relative to the bulk motion) since the last evaluation", unit="h")
-    gravity_refresh_steps: int = opt(50, ge=1, doc="re-evaluate self-gravity at least every N steps")
+                                 doc="re-evaluate self-gravity when the mass-weighted rms displacement (relative "
+                                     "to the bulk motion) since the last evaluation exceeds this many h",
+                                 unit="h")
+    gravity_refresh_max: float = opt(2.0, gt=0.0, le=100.0,
+                                     doc="... or when any particle moved more than this many h", unit="h")
+    gravity_refresh_steps: int = opt(50, ge=1, doc="re-evaluate self-gravity at least every N steps (1: every step)")

@@ -12,13 +12,21 @@ Started from the same state with the same options, both engines agree to round-o
 first steps (tests/test_lammps_rubble.py).
 
 Self-gravity: any gravity backend through ``fix external pf/callback`` (positions gathered
-over the ranks), with a refresh policy: the field is re-evaluated when a particle has moved
-more than ``gravity_refresh`` h (relative to the bulk motion) since the last evaluation, or
-after ``gravity_refresh_steps`` steps, and held in between (the force on each atom is its
-mass times the held acceleration). Error bound: in the held interval every source moved by
-less than f h, which changes the acceleration of a particle at distance r >= dx from it by
-at most ~ 2 f h / r of that source's share; measured against every-step gravity in the tests
-and benchmarks (README).
+over the ranks), with a refresh policy. Self-gravity changes on the free-fall time (~10^3 s),
+the SPH step is ~1e-4 s, so the field is held (the force on each atom is its mass times the
+held acceleration, scaled by the ramp) and re-evaluated when, since the last evaluation,
+
+* the mass-weighted rms displacement relative to the bulk motion exceeds
+  ``gravity_refresh`` h (default 0.05), or
+* any particle moved more than ``gravity_refresh_max`` h (default 2: fast ejecta), or
+* ``gravity_refresh_steps`` steps have passed (default 50; 1 = every step).
+
+Error bound: a particle displaced by d in the field of a body of radius R sees its held
+acceleration off by ~ d / R of the largest field (the field gradient is ~ a_max / R), and a
+neighbour of mass m moved by d at distance r changes the field by ~ 2 G m d / r^3, i.e.
+~ 2 (m/M) (R/h)^2 (d/h) of a_max at r = h: at the defaults ~1e-3 for the bulk of the mass;
+measured against every-step gravity in tests/test_lammps_rubble.py and
+benchmarks/lammps_rubble.py (README).
 
 Time: the fix accumulates its own time (global vector element 0) and lands exactly on every
 snapshot time (``fix_modify ... tstop``); LAMMPS's own ``time`` is not used.
@@ -117,9 +125,11 @@ class RefreshingGravity(GravityCoupler):
     ``refresh`` h (relative to the mass-weighted mean displacement) or every ``steps`` calls,
     and otherwise applies the held accelerations (by atom id)."""
 
-    def __init__(self, session, gravity, n: int, *, time_fn, h_min: float, refresh: float, steps: int):
+    def __init__(self, session, gravity, n: int, *, time_fn, h_min: float, refresh: float, refresh_max: float,
+                 steps: int):
         super().__init__(session, gravity, "smd", n, time_fn=time_fn)
         self.limit = refresh * h_min
+        self.limit_max = refresh_max * h_min
         self.steps = steps
         self.x_ref: np.ndarray | None = None    # positions (by id) at the last evaluation
         self.acc_all: np.ndarray | None = None  # held accelerations (by id), every rank
@@ -131,15 +141,19 @@ class RefreshingGravity(GravityCoupler):
         if self.x_ref is None or self.since + 1 >= self.steps:
             return True
         d = xl - self.x_ref[tags - 1]
-        mloc = float(m.sum())
-        sums = np.concatenate([(m[:, None] * d).sum(0), [mloc]])
+        sums = np.concatenate([(m[:, None] * d).sum(0), [float(m.sum())]])
         if self.size > 1:
             sums = self.comm.allreduce(sums)
         bulk = sums[:3] / sums[3] if sums[3] > 0 else np.zeros(3)
-        worst = float(np.sqrt(np.einsum("ik,ik->i", d - bulk, d - bulk).max())) if len(d) else 0.0
+        d2 = np.einsum("ik,ik->i", d - bulk, d - bulk)
+        loc = np.array([float(np.sum(m * d2)), float(d2.max()) if len(d2) else 0.0])
         if self.size > 1:
-            worst = self.comm.allreduce(worst, op=_mpi.mpi().MAX)
-        return worst > self.limit
+            tot = self.comm.allreduce(loc[0])
+            worst = self.comm.allreduce(loc[1], op=_mpi.mpi().MAX)
+        else:
+            tot, worst = loc
+        rms = np.sqrt(tot / sums[3]) if sums[3] > 0 else 0.0
+        return rms > self.limit or np.sqrt(worst) > self.limit_max
 
     def __call__(self, caller, ntimestep, nlocal, tag, x, f):
         nlocal = int(nlocal)
@@ -257,7 +271,7 @@ class RubbleRunner:
         if self.gravity is not None:
             self.coupler = RefreshingGravity(s, self.gravity, self.n, time_fn=self.eval_time,
                                              h_min=float(setup.body.h.min()), refresh=o.gravity_refresh,
-                                             steps=o.gravity_refresh_steps)
+                                             refresh_max=o.gravity_refresh_max, steps=o.gravity_refresh_steps)
             s.cmd(f"fix {script.GRAVITY_FIX} all external pf/callback 1 1")
             s.cmd(f"fix_modify {script.GRAVITY_FIX} energy yes")
             s.lmp.set_fix_external_callback(script.GRAVITY_FIX, self.coupler, None)

@@ -49,6 +49,11 @@ def format_table(records: Sequence[Record | Skipped], engine: str = "reference")
 def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     records = run_suite(args.engine, args.problem, args.workdir)
+    from ..run import mpi_comm  # noqa: PLC0415
+
+    comm = mpi_comm()
+    if comm is not None and comm.Get_rank() != 0:   # under mpirun every rank runs; rank 0 reports
+        return 0 if all_passed(records) else 1
     if args.json:
         json.dump([r.to_dict() for r in records], sys.stdout, indent=1)
         sys.stdout.write("\n")
