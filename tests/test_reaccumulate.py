@@ -254,7 +254,7 @@ def test_sub_and_super_catastrophic_impacts_after_reaccumulation(tmp_path):
     """The tiny 7 m rubble pile (reference SPH, 3 ms), then 10 t_ff of re-accumulation: a 0.7 m
     projectile at 300 m/s (Q = 125 J/kg) leaves M_lr/M_target >= 0.5, a 1 m one at 5 km/s
     (Q = 9.5e4 J/kg) < 0.5. Measured: 0.996 and 0.435 (the SPH M_lr: gravity of a 7 m body binds
-    nothing that moves at m/s). 186 s at load average 10 on 2 cores (~60 s idle)."""
+    nothing that moves at m/s). 37 s at load average 4.7 on 2 cores (186 s at load 10)."""
     from rubblebridge.run import Run
 
     base = _tiny(reaccumulate={"t_ff_multiple": 10.0})
