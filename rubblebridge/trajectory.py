@@ -1,0 +1,486 @@
+"""The impact trajectory of a run archive (H5MD ``/particles/trajectory``) and its observables.
+
+While a run is live each snapshot is one file ``<archive>.snapshots/s<k>.h5`` (written to a
+temporary name, fsynced, renamed) and the main file's datasets are HDF5 virtual datasets over
+them (printf mapping: the k-th file is the k-th row), so a snapshot costs the same whatever is
+stored and a kill leaves snapshots 0..k-1 complete. :meth:`TrajectoryMixin.pack_trajectory`
+copies the rows into the main file once (the stored chunks as they are) and removes the folder.
+Mixed into :class:`rubblebridge.archive.Archive` (it needs ``path``, ``open``, ``transaction``, ``_where``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from bisect import bisect_left
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import h5py
+import numpy as np
+
+from .errors import ArchiveError, InputError
+from .h5util import (ROW_CRC, ROW_DATA_CRC, _check_group, _data_crc, _fsync_dir, _fsync_file, _one_line, _plain,
+                     _read_checked, _seal_dataset, _seal_group)
+from .model import Body, Snapshot
+
+POSITION_UNIT, POSITION_SCALE = "nm", 1e9  # stored = metres * POSITION_SCALE
+TRAJECTORY_STAGE = "impact"  #: the stage whose output includes /particles and /observables
+_SNAP_RE = re.compile(r"^s(\d+)\.h5$")
+
+_SNAPSHOT_FIELDS = {  # name -> unit (SI), stored as H5MD time series
+    "density": "kg m-3", "energy": "J kg-1", "damage": "1", "pressure": "Pa",
+    "plastic_strain": "1", "eroded": "1", "gravity_acceleration": "m s-2",
+}
+_STATIC_FIELDS = {"mass": "kg", "h": "m", "body_id": "1", "pebble_id": "1", "material_id": "1", "flags": "1"}
+
+
+def _create_vds(group: h5py.Group, name: str, row_shape: tuple[int, ...], dtype, pattern: str, source: str
+                ) -> h5py.Dataset:
+    """A virtual dataset (unlimited, ``row_shape`` per row) whose k-th row is dataset ``source``
+    (shape (1, *row_shape)) of the file ``pattern`` with ``%b`` replaced by k."""
+    from h5py import h5d, h5p, h5s, h5t
+
+    rank = 1 + len(row_shape)
+    vspace = h5s.create_simple((0, *row_shape), (h5s.UNLIMITED, *row_shape))
+    vspace.select_hyperslab((0,) * rank, (h5s.UNLIMITED,) + (1,) * len(row_shape), stride=(1,) * rank,
+                            block=(1, *row_shape))
+    dcpl = h5p.create(h5p.DATASET_CREATE)
+    dcpl.set_virtual(vspace, pattern.encode(), source.encode(), h5s.create_simple((1, *row_shape)))
+    tid = h5t.py_create(np.dtype(dtype))
+    h5d.create(group.id, name.encode(), tid, h5s.create_simple((0, *row_shape), (h5s.UNLIMITED, *row_shape)),
+               dcpl=dcpl)
+    return group[name]
+
+
+class TrajectoryMixin:
+    """Trajectory and observables methods of :class:`~rubblebridge.archive.Archive`."""
+
+    path: Path
+    _live: list[int] | None
+
+    @staticmethod
+    def _commit_trajectory(f: h5py.File, g: h5py.Group) -> None:
+        """Record in the stage group ``g`` how many snapshots the (packed) trajectory holds."""
+        if "particles/trajectory/position" not in f:
+            return
+        p = f["particles/trajectory"]
+        n = int(p["position/step"].shape[0])
+        g.attrs["trajectory_snapshots"] = n
+        if n:
+            g.attrs["trajectory_last_step"] = int(p["position/step"][n - 1])
+            g.attrs["trajectory_last_time_s"] = float(p["position/time"][n - 1])
+
+    @property
+    def snapshot_dir(self) -> Path:
+        """Folder of the live trajectory's per-snapshot files."""
+        return self.path.with_name(self.path.name + ".snapshots")
+
+    def _pattern(self) -> str:
+        return self.snapshot_dir.name.replace("%", "%%") + "/s%b.h5"
+
+    def _remove_live(self) -> None:
+        shutil.rmtree(self.snapshot_dir, ignore_errors=True)
+        self._live = None
+
+    def start_trajectory(self, body: Body, first: Snapshot, box=None, periodic=(False, False, False),
+                         carry: Mapping[str, Any] | None = None) -> None:
+        """Create ``/particles/trajectory`` with the static fields and the first snapshot
+        (``carry``: see :meth:`append_snapshot`)."""
+        self._remove_live()
+        fields = self._fields(first, box is not None and any(periodic), np.zeros(3))
+        with self.transaction() as f:
+            for grp in ("particles", "observables"):
+                if grp in f:
+                    del f[grp]
+            p = f.require_group("particles").create_group("trajectory")
+            p.attrs["layout"] = "live"
+            p.attrs["snapshot_dir"] = self.snapshot_dir.name
+            b = p.create_group("box")
+            b.attrs["dimension"] = 3
+            b.attrs["boundary"] = np.array([b"periodic" if q else b"none" for q in periodic])
+            pattern = self._pattern()
+            if box is not None and any(periodic):
+                lo, hi = np.asarray(box[0], float), np.asarray(box[1], float)
+                e = b.create_group("edges")
+                b.attrs["edges_m"] = hi - lo
+                e.attrs["lo_m"] = lo
+                self._vds_group(e, "box_edges", (3,), POSITION_UNIT, pattern)
+                _seal_group(e)
+            _seal_group(b)
+            for name, unit in _STATIC_FIELDS.items():
+                d = p.create_dataset(name, data=getattr(body, name), fletcher32=True)
+                d.attrs["unit"] = unit
+                _seal_dataset(d)
+            for name, (value, unit) in fields.items():
+                if name != "box_edges":
+                    self._vds_group(p.create_group(name), name, value.shape, unit, pattern)
+            _seal_group(p)
+            f["particles"].attrs["note"] = "H5MD particles group"
+            _seal_group(f["particles"])
+        self._live = []
+        self._write_live(first, carry)
+
+    @staticmethod
+    def _vds_group(g: h5py.Group, source: str, row_shape, unit: str, pattern: str) -> None:
+        for ds, dt, shape, src in (("step", np.int64, (), "step"), ("time", np.float64, (), "time"),
+                                   ("value", np.float64, tuple(row_shape), source)):
+            d = _create_vds(g, ds, shape, dt, pattern, src)
+            d.attrs["unit"] = "s" if ds == "time" else unit if ds == "value" else "1"
+            _seal_dataset(d)
+        _seal_group(g)
+
+    @staticmethod
+    def _fields(snap: Snapshot, periodic: bool, edges: np.ndarray) -> dict[str, tuple[np.ndarray, str]]:
+        fields = {"position": (snap.position * POSITION_SCALE, POSITION_UNIT), "velocity": (snap.velocity, "m s-1")}
+        for name, unit in _SNAPSHOT_FIELDS.items():
+            v = getattr(snap, name)
+            if v is not None:
+                fields[name] = (v.astype(np.float64) if v.dtype == np.bool_ else v, unit)
+        if periodic:
+            fields["box_edges"] = (edges * POSITION_SCALE, POSITION_UNIT)
+        return fields
+
+    def append_snapshot(self, snap: Snapshot, carry: Mapping[str, Any] | None = None) -> None:
+        """Append one snapshot (atomic; its cost does not depend on the snapshots already
+        stored); replaces an existing snapshot of the same or a later step. ``carry``: JSON-able
+        bookkeeping committed with the snapshot (e.g. the stage's wall time so far), read back
+        by :meth:`snapshot_carry` when an interrupted stage resumes."""
+        with self.open() as f:
+            p = f.get("particles/trajectory")
+            if p is None:
+                raise ArchiveError("append_snapshot before start_trajectory")
+            if _plain(p.attrs.get("layout", "")) != "live":
+                raise ArchiveError(f"{self.path}: the trajectory is packed (its stage is complete); "
+                                   "start a new one to append")
+        self._write_live(snap, carry)
+
+    def _live_steps(self) -> list[int]:
+        """Steps of the live snapshot files 0..n-1 (cached; re-read when the folder changed)."""
+        d = self.snapshot_dir
+        c = self._live
+        if c is not None and (not c or (d / f"s{len(c) - 1}.h5").exists()) and not (d / f"s{len(c)}.h5").exists():
+            return c
+        steps = []
+        for k in range(self._count_live()):
+            with h5py.File(d / f"s{k}.h5", "r") as g:
+                steps.append(int(g.attrs["step"]))
+        self._live = steps
+        return steps
+
+    def _count_live(self) -> int:
+        try:
+            names = os.listdir(self.snapshot_dir)
+        except OSError:
+            return 0
+        have = {int(m.group(1)) for m in map(_SNAP_RE.match, names) if m}
+        n = 0
+        while n in have:
+            n += 1
+        return n
+
+    def _write_live(self, snap: Snapshot, carry: Mapping[str, Any] | None = None) -> None:
+        with self.open() as f:
+            p = f["particles/trajectory"]
+            periodic = "edges" in p["box"]
+            edges = np.asarray(p["box"].attrs.get("edges_m", np.zeros(3)), float)
+        steps = self._live_steps()
+        keep = bisect_left(steps, snap.step)  # a resumed solver may re-emit a step: truncate from it
+        d = self.snapshot_dir
+        d.mkdir(parents=True, exist_ok=True)
+        for j in range(len(steps) - 1, keep - 1, -1):  # newest first: a kill leaves a prefix
+            (d / f"s{j}.h5").unlink(missing_ok=True)
+        del steps[keep:]
+        tmp = d / f".s{keep}.tmp"
+        fields = self._fields(snap, periodic, edges)
+        with h5py.File(tmp, "w") as g:
+            g.attrs["index"] = keep
+            g.attrs["step"] = int(snap.step)
+            g.attrs["time"] = float(snap.time)
+            g.attrs["carry"] = json.dumps(dict(carry or {}), default=float)
+            for name, data in (("step", np.array([snap.step], np.int64)), ("time", np.array([snap.time], float))):
+                ds = g.create_dataset(name, data=data)
+                _seal_dataset(ds, data)
+            for name, (value, unit) in fields.items():
+                arr = np.ascontiguousarray(value, dtype=np.float64)[None]
+                ds = g.create_dataset(name, data=arr, chunks=arr.shape, fletcher32=True)
+                ds.attrs["unit"] = unit
+                ds.attrs[ROW_DATA_CRC] = np.int64(_data_crc(arr))  # becomes the row's CRC when packed
+                _seal_dataset(ds, arr)
+            _seal_group(g)
+        _fsync_file(tmp)
+        os.replace(tmp, d / f"s{keep}.h5")
+        _fsync_dir(d)
+        steps.append(int(snap.step))
+
+    def truncate_trajectory(self, n: int) -> None:
+        """Keep the first ``n`` snapshots of a live trajectory (newest removed first, so a kill
+        leaves a prefix)."""
+        with self.open() as f:
+            p = f.get("particles/trajectory")
+            if p is None or _plain(p.attrs.get("layout", "")) != "live":
+                raise ArchiveError(f"{self.path}: only a live trajectory can be truncated")
+        steps = self._live_steps()
+        for j in range(len(steps) - 1, max(n, 0) - 1, -1):
+            (self.snapshot_dir / f"s{j}.h5").unlink(missing_ok=True)
+        del steps[max(n, 0):]
+        _fsync_dir(self.snapshot_dir)
+
+    def pack_trajectory(self) -> None:
+        """Copy a live trajectory's snapshot files into ordinary datasets of the main file (one
+        transaction) and remove the folder; a packed trajectory is left as it is."""
+        if not self.exists:
+            return
+        with self.transaction() as f:
+            packed = self._pack(f)
+        if packed:
+            self._remove_live()
+
+    def _pack(self, f: h5py.File) -> bool:
+        if "particles/trajectory" not in f:
+            return False
+        p = f["particles/trajectory"]
+        if _plain(p.attrs.get("layout", "")) != "live":
+            return False
+        n = self._count_live()
+        d = self.snapshot_dir
+        groups = {name: p[name] for name in p if isinstance(p[name], h5py.Group) and name != "box"}
+        if "box/edges" in p:
+            groups["box_edges"] = p["box/edges"]
+        for name, g in groups.items():
+            row = g["value"].shape[1:]
+            units = {k: _plain(g[k].attrs.get("unit", "1")) for k in ("step", "time", "value")}
+            for k in ("step", "time", "value"):
+                del g[k]
+            g.create_dataset("step", shape=(n,), dtype=np.int64, maxshape=(None,))
+            g.create_dataset("time", shape=(n,), dtype=np.float64, maxshape=(None,))
+            g.create_dataset("value", shape=(n, *row), dtype=np.float64, maxshape=(None, *row),
+                             chunks=(1, *row) if n else None, fletcher32=True if n else None)
+            for k in ("step", "time", "value"):
+                g[k].attrs["unit"] = units[k]
+        crcs = {name: np.zeros(n, np.int64) for name in groups}
+        steps, times = np.zeros(n, np.int64), np.zeros(n)
+        for k in range(n):
+            snap_file = d / f"s{k}.h5"
+            with h5py.File(snap_file, "r") as s:
+                _check_group(s, str(snap_file))
+                steps[k], times[k] = int(s.attrs["step"]), float(s.attrs["time"])
+                for name, g in groups.items():
+                    dst = g["value"]
+                    src = s.get(name)
+                    if src is not None and ROW_DATA_CRC in src.attrs and src.chunks == (1, *dst.shape[1:]):
+                        # the stored chunk as it is (Fletcher32 included): no decoding, no re-encoding;
+                        # a row changed since it was written keeps its old CRC, so reads still catch it
+                        mask, raw = src.id.read_direct_chunk((0,) * src.ndim)
+                        dst.id.write_direct_chunk((k,) + (0,) * (src.ndim - 1), raw, mask)
+                        crcs[name][k] = int(src.attrs[ROW_DATA_CRC])
+                        continue
+                    if src is not None:
+                        v = _read_checked(src, str(snap_file))[0]
+                    else:  # a field the first snapshot had and this one lacks
+                        v = np.full(dst.shape[1:], np.nan)
+                    dst[k] = v
+                    crcs[name][k] = _data_crc(np.asarray(v, np.float64))
+        for name, g in groups.items():
+            g["step"][...] = steps
+            g["time"][...] = times
+            _seal_dataset(g["step"], steps)
+            _seal_dataset(g["time"], times)
+            g["value"].attrs[ROW_CRC] = crcs[name]
+            _seal_dataset(g["value"])  # rows carry their own CRCs
+            _seal_group(g)
+        p.attrs["layout"] = "packed"
+        del p.attrs["snapshot_dir"]
+        if "box/edges" in p:
+            _seal_group(p["box"])
+        _seal_group(p)
+        return True
+
+    def _check_trajectory(self, f: h5py.File, full: bool = False, expect: tuple[str, int] | None = None) -> int:
+        """Check the trajectory's structure (and with ``full`` every row); returns its length.
+        ``expect``: (stage, snapshot count it committed)."""
+        w = self._where()
+        p = f.get("particles/trajectory")
+        if p is None:
+            raise ArchiveError(f"{w}: /particles/trajectory is missing")
+        if expect is not None and "position" in p:
+            n = self._length(f)
+            if n != expect[1]:
+                raise ArchiveError(f"{w}: /particles/trajectory holds {n} snapshots, the {expect[0]} stage "
+                                   f"committed {expect[1]}")
+        _check_group(f["particles"], w)
+        _check_group(p, w)
+        for name in _STATIC_FIELDS:
+            _read_checked(p[name], w)
+        groups = [p[k] for k in p if isinstance(p[k], h5py.Group)]
+        for g in groups:
+            _check_group(g, w)
+            for k in g:
+                if isinstance(g[k], h5py.Dataset) and k in ("step", "time"):
+                    if g[k].is_virtual:
+                        _check_group(g[k], w, members=False)
+                    else:
+                        _read_checked(g[k], w)
+        n = self._length(f)
+        if _plain(p.attrs.get("layout")) == "packed":
+            for g in [g for g in groups if "value" in g]:
+                rows = np.asarray(g["value"].attrs.get(ROW_CRC, []))
+                if len(rows) != g["value"].shape[0] or g["value"].shape[0] != n or g["step"].shape[0] != n:
+                    raise ArchiveError(f"{w}: {g.name}/value holds {g['value'].shape[0]} rows, its checksums "
+                                       f"{len(rows)}, the trajectory {n}")
+        if full:
+            for k in range(n):
+                self._snapshot_in(f, k)
+        return n
+
+    def _length(self, f: h5py.File) -> int:
+        p = f["particles/trajectory"]
+        if _plain(p.attrs.get("layout")) == "live":
+            return self._count_live()
+        return int(p["position/step"].shape[0])
+
+    def write_timeseries(self, series: Mapping[str, np.ndarray]) -> None:
+        """Solver time series as H5MD observables (``time_s`` is the time axis). When the impact
+        stage is already marked complete (an importer writes it first), this last write also packs
+        and commits the trajectory."""
+        if not series:
+            return
+        t = np.asarray(series.get("time_s", np.arange(len(next(iter(series.values()))))), float)
+        packed = False
+        with self.transaction() as f:
+            g = f.get(f"stages/{TRAJECTORY_STAGE}")
+            if g is not None and bool(g.attrs.get("complete", False)) and self._pack(f):
+                packed = True
+                self._commit_trajectory(f, g)
+                _seal_group(g)
+            if "observables" in f:
+                del f["observables"]
+            o = f.create_group("observables")
+            for name, v in series.items():
+                if name == "time_s":
+                    continue
+                g = o.create_group(name)
+                for ds, data in (("step", np.arange(len(t))), ("time", t), ("value", np.asarray(v))):
+                    _seal_dataset(g.create_dataset(ds, data=data), data)
+                _seal_group(g)
+            _seal_group(o)
+        if packed:
+            self._remove_live()
+
+    def _read_observables(self, f: h5py.File) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        o = f.get("observables")
+        if o is None:
+            return out
+        w = self._where()
+        _check_group(o, w)
+        for name in o:
+            _check_group(o[name], w)
+            out.setdefault("time_s", _read_checked(o[name]["time"], w))
+            out[name] = _read_checked(o[name]["value"], w)
+        return out
+
+    def timeseries(self) -> dict[str, np.ndarray]:
+        with self.open() as f:
+            return self._read_observables(f)
+
+    def n_snapshots(self) -> int:
+        if not self.exists:
+            return 0
+        with self.open() as f:
+            if "particles/trajectory/position" not in f:
+                return 0
+            return self._length(f)
+
+    def static_fields(self) -> dict[str, np.ndarray]:
+        with self.open() as f:
+            p = f.get("particles/trajectory")
+            if p is None:
+                raise ArchiveError(f"{self.path}: no trajectory (run the impact stage)")
+            return {k: _read_checked(p[k], self._where()) for k in _STATIC_FIELDS}
+
+    def snapshot(self, index: int = -1) -> Snapshot:
+        """One snapshot (SI, checksums verified), index as in a Python list. When the impact
+        stage is complete, a trajectory shorter than it committed is an ArchiveError."""
+        with self.open() as f:
+            p = f.get("particles/trajectory")
+            if p is None or "position" not in p:
+                raise ArchiveError(f"{self.path}: no trajectory (run the impact stage)")
+            n = self._length(f)
+            g = f.get(f"stages/{TRAJECTORY_STAGE}")
+            if g is not None and "trajectory_snapshots" in g.attrs:
+                _check_group(g, self._where())
+                if int(g.attrs["trajectory_snapshots"]) != n:
+                    raise ArchiveError(f"{self.path}: /particles/trajectory holds {n} snapshots, the "
+                                       f"{TRAJECTORY_STAGE} stage committed {int(g.attrs['trajectory_snapshots'])}")
+            i = index if index >= 0 else n + index
+            if not 0 <= i < n:
+                raise ArchiveError(f"{self.path}: snapshot {index} out of range (have {n})")
+            return self._snapshot_in(f, i)
+
+    def _snapshot_in(self, f: h5py.File, i: int) -> Snapshot:
+        p = f["particles/trajectory"]
+        if _plain(p.attrs.get("layout")) == "live":
+            path = self.snapshot_dir / f"s{i}.h5"
+            try:
+                with h5py.File(path, "r") as s:
+                    _check_group(s, str(path))
+                    rows = {name: _read_checked(s[name], str(path))[0] for name in s
+                            if name not in ("step", "time")}
+                    step = int(_read_checked(s["step"], str(path))[0])
+                    t = float(_read_checked(s["time"], str(path))[0])
+            except OSError as e:
+                raise ArchiveError(f"{path}: snapshot {i} unreadable ({_one_line(e)})") from None
+        else:
+            w = self._where()
+            rows = {}
+            for name in p:
+                g = p[name]
+                if not isinstance(g, h5py.Group) or "value" not in g:
+                    continue
+                d = g["value"]
+                try:
+                    v = d[i]
+                except OSError as e:
+                    raise ArchiveError(f"{w}: {d.name} row {i}: unreadable ({_one_line(e)})") from None
+                crc = np.asarray(d.attrs.get(ROW_CRC, []))
+                if i >= len(crc) or int(crc[i]) != _data_crc(np.asarray(v, np.float64)):
+                    raise ArchiveError(f"{w}: {d.name} row {i} (snapshot {i}): data checksum mismatch "
+                                       "(corrupted or changed outside rubblebridge)")
+                rows[name] = v
+            step, t = int(p["position/step"][i]), float(p["position/time"][i])
+        kw: dict[str, Any] = {"step": step, "time": t, "position": rows["position"] / POSITION_SCALE,
+                              "velocity": rows["velocity"]}
+        for name in _SNAPSHOT_FIELDS:
+            if name in rows and not np.all(np.isnan(rows[name])):
+                kw[name] = rows[name].astype(bool) if name == "eroded" else rows[name]
+        for name in ("density", "energy", "damage"):
+            kw.setdefault(name, np.zeros(kw["position"].shape[0]))
+        try:
+            return Snapshot(**kw)
+        except InputError as e:
+            raise ArchiveError(f"{self.path}: snapshot {i} is invalid ({e})") from None
+
+    def snapshot_carry(self, index: int = -1) -> dict[str, Any]:
+        """The ``carry`` stored with a live snapshot ({} for a packed trajectory or none stored)."""
+        with self.open() as f:
+            p = f.get("particles/trajectory")
+            if p is None or _plain(p.attrs.get("layout")) != "live":
+                return {}
+            n = self._count_live()
+        i = index if index >= 0 else n + index
+        if not 0 <= i < n:
+            raise ArchiveError(f"{self.path}: snapshot {index} out of range (have {n})")
+        path = self.snapshot_dir / f"s{i}.h5"
+        try:
+            with h5py.File(path, "r") as s:
+                _check_group(s, str(path))
+                return json.loads(_plain(s.attrs.get("carry", "{}")))
+        except (OSError, ValueError) as e:
+            raise ArchiveError(f"{path}: snapshot {i} unreadable ({_one_line(e)})") from None
+
+    def snapshots(self) -> Iterator[Snapshot]:
+        for i in range(self.n_snapshots()):
+            yield self.snapshot(i)
