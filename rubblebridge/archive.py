@@ -32,7 +32,7 @@ Writes and their cost
     fsynced and renamed over the original. The main file never holds snapshot data
     while a run is live, so this copy does not grow with the trajectory.
 
-    Snapshots go to ``<path>.snapshots/s<k>.h5``, one small HDF5 file per snapshot,
+    Snapshots go to ``<path>.snapshots/s<k>.h5``, one HDF5 file per snapshot,
     written to a temporary name, fsynced and renamed: a snapshot costs the same
     whatever is already stored, and a process killed at any moment leaves the
     snapshots 0..k-1 complete. The main file's ``/particles/trajectory`` datasets
