@@ -44,6 +44,9 @@ def test_lammps_resume_continues_observables_and_gravity_counters(tmp_path):
     ts, tf = res.timeseries, full.timeseries
     np.testing.assert_allclose(ts["time_s"], tf["time_s"], rtol=1e-12)  # rows before the resume kept
     assert len(ts["e_kin_J"]) == opts["n_snapshots"] + 1
+    # killed after the last restart: the resume takes the last snapshot again, one row per step
+    again = run(tmp_path / "cut", snaps.append, resume=True, last=snaps[-1])
+    np.testing.assert_allclose(again.timeseries["time_s"], tf["time_s"], rtol=1e-12)
     # the restart re-runs its setup call ('run 0') once more: one gravity call more, no more
     assert res.summary["gravity_calls"] - full.summary["gravity_calls"] in (0, 1)
     assert full.summary["gravity_calls"] >= full.n_steps

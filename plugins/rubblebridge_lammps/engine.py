@@ -468,8 +468,14 @@ class Runner:
                "momentum_x_kg_m_s": mom[0], "momentum_y_kg_m_s": mom[1], "momentum_z_kg_m_s": mom[2],
                "e_kin_J": e_kin, "e_int_J": e_int, "e_grav_J": e_grav, "e_tot_J": e_kin + e_int + e_grav,
                "n_eroded": float(eroded.sum())}
+        # a resumed run may take again the snapshot its restart was written at: one row per step
+        again = bool(self.series.get("step")) and self.series["step"][-1] == float(step)
         for k2, v in row.items():
-            self.series.setdefault(k2, []).append(float(v))
+            col = self.series.setdefault(k2, [])
+            if again and col:
+                col[-1] = float(v)
+            else:
+                col.append(float(v))
         return Snapshot(step=step, time=t, position=pos, velocity=vel, density=density, energy=energy,
                         damage=damage, plastic_strain=eps, eroded=eroded, gravity_acceleration=acc)
 
