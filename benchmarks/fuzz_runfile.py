@@ -558,7 +558,9 @@ def fuzz(n: int, seed: int = 0, cli_sample: int = 0, workdir: Path | None = None
     subprocess. Returns counts and the failing outcomes."""
     import logging
 
-    logging.getLogger("rubblebridge").setLevel(logging.ERROR)  # resolution warnings are not under test
+    rb_log = logging.getLogger("rubblebridge")
+    level = rb_log.level
+    rb_log.setLevel(logging.ERROR)  # resolution warnings are not under test (restored at the end)
     tmp = None
     if workdir is None:
         tmp = tempfile.TemporaryDirectory(prefix="rb_fuzz_")
@@ -567,56 +569,62 @@ def fuzz(n: int, seed: int = 0, cli_sample: int = 0, workdir: Path | None = None
     cwd = os.getcwd()
     os.chdir(workdir)   # default archive paths (runs/<name>.h5md) resolve here
     try:
-        rng = random.Random(seed)
-        mut = Mutator(rng, workdir)
-        sample = set(random.Random(seed + 1).sample(range(n), min(cli_sample, n)))
-        results: list[Outcome] = []
-        cli_mismatch: list[str] = []
-        by_kind: dict[str, dict[str, int]] = {}
-        t0 = time.perf_counter()
-        for i in range(n):
-            m = mut.make()
-            path = workdir / f"run_{i:05d}.toml"
-            write(m, path)
-            rc, err = validate_in_process(path)
-            o = judge(m, rc, err)
-            if i in sample:
-                rc2, err2 = validate_cli(path)
-                o2 = judge(m, rc2, err2)
-                if rc2 != rc:
-                    cli_mismatch.append(f"{path.name}: in-process exit {rc}, CLI exit {rc2}")
-                o.problems += [f"cli: {p}" for p in o2.problems]
-            k = by_kind.setdefault(m.kind, {"n": 0, "exit0": 0, "exit2": 0, "failed": 0})
-            k["n"] += 1
-            k["exit0" if rc == 0 else "exit2" if rc == 2 else "failed"] += 1
-            results.append(o)
-            path.unlink()
-            if log and (i + 1) % 250 == 0:
-                log(f"{i + 1}/{n} files, {time.perf_counter() - t0:.0f} s")
-        bad = [o for o in results if o.problems]
-        msgs = [o.message for o in results if o.rc == 2]
-        summary = {
-            "files": n, "seed": seed, "seconds": round(time.perf_counter() - t0, 1),
-            "exit0": sum(o.rc == 0 for o in results), "exit2": sum(o.rc == 2 for o in results),
-            "exit1": sum(o.rc == 1 for o in results),
-            "other_exit": sum(o.rc not in (0, 1, 2) for o in results),
-            "tracebacks": sum("traceback" in o.problems or "cli: traceback" in o.problems for o in results),
-            "unnamed_key": sum(any("name the key" in p for p in o.problems) for o in results),
-            "too_long": sum(any("characters" in p for p in o.problems) for o in results),
-            "invalid_accepted": sum(any("invalid file accepted" in p for p in o.problems) for o in results),
-            "valid_refused": sum(any("valid file refused" in p for p in o.problems) for o in results),
-            "expected_invalid": sum(o.mutation.expect == "invalid" for o in results),
-            "longest_message": max(map(len, msgs), default=0),
-            "cli_sample": len(sample), "cli_mismatch": cli_mismatch,
-            "by_kind": by_kind,
-            "failures": [{"kind": o.mutation.kind, "base": o.mutation.base, "note": o.mutation.note, "rc": o.rc,
-                          "message": o.message[:400], "problems": o.problems} for o in bad],
-        }
-        return summary
+        return _fuzz(n, seed, cli_sample, workdir, log)
     finally:
         os.chdir(cwd)
+        rb_log.setLevel(level)
         if tmp is not None:
             tmp.cleanup()
+
+
+def _fuzz(n: int, seed: int, cli_sample: int, workdir: Path, log) -> dict:
+    """The mutation loop of :func:`fuzz` (in the prepared working folder)."""
+    rng = random.Random(seed)
+    mut = Mutator(rng, workdir)
+    sample = set(random.Random(seed + 1).sample(range(n), min(cli_sample, n)))
+    results: list[Outcome] = []
+    cli_mismatch: list[str] = []
+    by_kind: dict[str, dict[str, int]] = {}
+    t0 = time.perf_counter()
+    for i in range(n):
+        m = mut.make()
+        path = workdir / f"run_{i:05d}.toml"
+        write(m, path)
+        rc, err = validate_in_process(path)
+        o = judge(m, rc, err)
+        if i in sample:
+            rc2, err2 = validate_cli(path)
+            o2 = judge(m, rc2, err2)
+            if rc2 != rc:
+                cli_mismatch.append(f"{path.name}: in-process exit {rc}, CLI exit {rc2}")
+            o.problems += [f"cli: {p}" for p in o2.problems]
+        k = by_kind.setdefault(m.kind, {"n": 0, "exit0": 0, "exit2": 0, "failed": 0})
+        k["n"] += 1
+        k["exit0" if rc == 0 else "exit2" if rc == 2 else "failed"] += 1
+        results.append(o)
+        path.unlink()
+        if log and (i + 1) % 250 == 0:
+            log(f"{i + 1}/{n} files, {time.perf_counter() - t0:.0f} s")
+    bad = [o for o in results if o.problems]
+    msgs = [o.message for o in results if o.rc == 2]
+    summary = {
+        "files": n, "seed": seed, "seconds": round(time.perf_counter() - t0, 1),
+        "exit0": sum(o.rc == 0 for o in results), "exit2": sum(o.rc == 2 for o in results),
+        "exit1": sum(o.rc == 1 for o in results),
+        "other_exit": sum(o.rc not in (0, 1, 2) for o in results),
+        "tracebacks": sum("traceback" in o.problems or "cli: traceback" in o.problems for o in results),
+        "unnamed_key": sum(any("name the key" in p for p in o.problems) for o in results),
+        "too_long": sum(any("characters" in p for p in o.problems) for o in results),
+        "invalid_accepted": sum(any("invalid file accepted" in p for p in o.problems) for o in results),
+        "valid_refused": sum(any("valid file refused" in p for p in o.problems) for o in results),
+        "expected_invalid": sum(o.mutation.expect == "invalid" for o in results),
+        "longest_message": max(map(len, msgs), default=0),
+        "cli_sample": len(sample), "cli_mismatch": cli_mismatch,
+        "by_kind": by_kind,
+        "failures": [{"kind": o.mutation.kind, "base": o.mutation.base, "note": o.mutation.note, "rc": o.rc,
+                      "message": o.message[:400], "problems": o.problems} for o in bad],
+    }
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
