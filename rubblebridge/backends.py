@@ -70,7 +70,10 @@ class StageContext:
     log: the logger to use (``logging``, never print).
     snapshot_sink: solvers call it with each :class:`~rubblebridge.model.Snapshot`
     at their output cadence; the host appends it to the archive atomically.
-    checkpoint_sink: aggregators may call it with a partial result to checkpoint.
+    last_snapshot: on resume, the last snapshot in the archive.
+    should_stop: solvers call it after each snapshot they emit (on rank 0 with the snapshot,
+    elsewhere with None; share rank 0's answer); a reason string (e.g. ``"converged"``) ends
+    the run there (``stop_reason`` in the summary), None goes on.
     """
 
     workdir: Path
@@ -80,6 +83,7 @@ class StageContext:
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("rubblebridge"))
     snapshot_sink: Callable[["Snapshot"], None] | None = None
     last_snapshot: "Snapshot | None" = None
+    should_stop: "Callable[[Snapshot | None], str | None] | None" = None
 
     def rng(self, stream: int = 0) -> np.random.Generator:
         """A reproducible generator for this stage (same seed, same numbers)."""
@@ -184,10 +188,18 @@ class FillerBackend(Backend):
 class SolverOptions(Options):
     """Options every solver backend understands."""
 
-    t_end: float = opt(1e-3, gt=0.0, doc="simulated time to stop at", unit="s")
+    t_end: float = opt(1e-3, gt=0.0, doc="simulated time to stop at (with stop_when_converged: the cap)",
+                       unit="s")
     n_snapshots: int = opt(10, ge=1, doc="snapshots written to the archive (plus the initial state)")
     cfl: float = opt(0.3, gt=0.0, le=1.0, doc="Courant number C_cfl in dt = C h / (c + |v|)")
     max_steps: int = opt(1_000_000, ge=1, doc="hard limit on time steps")
+    stop_when_converged: bool = opt(False, doc="stop before t_end once the outcome has converged: damaged mass, "
+                                               "largest remnant and fragment set unchanged over converge_window "
+                                               "(rubblebridge.analysis.converge)")
+    converge_window: float = opt(1.0, gt=0.0, le=1000.0, doc="convergence window in sound-crossing times "
+                                                              "R_equiv / C1 of the target")
+    converge_tol: float = opt(0.01, gt=0.0, lt=1.0, doc="largest change of the damaged mass fraction (absolute) "
+                                                        "and of M_lr (relative) over the window")
 
 
 class SolverBackend(Backend):

@@ -378,6 +378,7 @@ class Run:
         solver = self._backend("solver")
         gravity = self._backend("gravity")
         st: dict[str, Any] = {"started": False, "emitted": 0, "wall_before": 0.0, "t_part": 0.0}
+        monitor = self._convergence_monitor(setup, solver.options)
 
         def sink(snap: Snapshot) -> None:
             if rank != 0:
@@ -410,7 +411,15 @@ class Run:
                                          complete=False)
             st.update(started=last is not None, emitted=0, wall_before=self._wall_before.get("impact", 0.0),
                       t_part=time.perf_counter())
-            ctx = self._ctx("impact", resume and last is not None, snapshot_sink=sink, last_snapshot=last)
+            should_stop = None
+            if monitor is not None:
+                if last is not None and rank == 0:   # the history of the interrupted part
+                    monitor.history.clear()
+                    for k in range(self.archive.n_snapshots()):
+                        monitor(self.archive.snapshot(k))
+                should_stop = monitor if rank == 0 else (lambda snap: None)
+            ctx = self._ctx("impact", resume and last is not None, snapshot_sink=sink, last_snapshot=last,
+                            should_stop=should_stop)
             try:
                 result = solver.run(setup, gravity, ctx)
                 break
@@ -427,7 +436,19 @@ class Run:
         summary = {**impact_summary(setup), **result.summary, "n_steps": result.n_steps,
                    "t_end_s": result.final.time, "solver": self.config.backends["solver"],
                    "gravity": self.config.backends["gravity"] or "none", "n_particles": setup.body.n}
+        summary.setdefault("stop_reason", "t_end")
+        if monitor is not None and rank == 0:
+            summary.update(monitor.summary())
         return setup, summary
+
+    @staticmethod
+    def _convergence_monitor(setup: ImpactSetup, options):
+        """The host's convergence check for ``solver.stop_when_converged`` (else None)."""
+        if not getattr(options, "stop_when_converged", False):
+            return None
+        from .analysis.converge import ConvergenceMonitor
+
+        return ConvergenceMonitor.for_setup(setup, options.converge_window, options.converge_tol)
 
     def _stage_analysis(self, resume: bool):
         from .analysis import analyse_archive

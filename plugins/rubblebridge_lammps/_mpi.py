@@ -73,3 +73,16 @@ def env_for_lmp() -> dict[str, str]:
     lib = str(Path(sys.prefix) / "lib")
     env["LD_LIBRARY_PATH"] = lib + (":" + env["LD_LIBRARY_PATH"] if env.get("LD_LIBRARY_PATH") else "")
     return env
+
+
+def stop_reason(ctx, snap) -> str | None:
+    """The host's ``ctx.should_stop`` for the snapshot just emitted, decided on rank 0 and
+    shared with every rank (collective under MPI)."""
+    if ctx.should_stop is None:
+        return None
+    c = comm()
+    rank = 0 if c is None else c.Get_rank()
+    why = ctx.should_stop(snap if rank == 0 else None) if rank == 0 else None
+    if c is not None and c.Get_size() > 1:
+        why = c.bcast(why, root=0)
+    return why

@@ -172,6 +172,7 @@ class Runner:
         self.workdir = Path(ctx.workdir)
         self.rank, self.size = _mpi.rank_size()
         self.series: dict[str, list[float]] = {}
+        self.stop_reason = "t_end"
         self.last_position = np.array(setup.body.position, copy=True)
         self.last_velocity = np.array(setup.body.velocity, copy=True)
         mats = setup.materials
@@ -305,9 +306,15 @@ class Runner:
                     last_step = step
                     self._emit(final)
                     self._write_restart(k)
+                    why = _mpi.stop_reason(self.ctx, final)
+                    if why:
+                        self.stop_reason = why
+                        self.log.info("LAMMPS: stopped at t = %.6g s: %s", t, why)
+                        break
                 k += 1
                 continue
             if step >= o.max_steps:
+                self.stop_reason = "max_steps"
                 self.log.warning("LAMMPS: max_steps = %d reached at t = %.6g s before t_end = %.6g s",
                                  o.max_steps, t, o.t_end)
                 if last_step != step:
@@ -354,6 +361,7 @@ class Runner:
         cnt = self._counters()  # the whole run: this part plus the interrupted ones before a resume
         wall_run = cnt["wall_run_s"]
         summary = {"n_particles": self.n, "n_steps": s.step(), "t_end_s": self.elapsed(),
+                   "stop_reason": self.stop_reason,
                    "wall_s": cnt["wall_s"], "wall_run_s": wall_run, "n_ranks": self.size,
                    "n_eroded": int(final.eroded.sum()) if final.eroded is not None else 0}
         if self.coupler is not None:

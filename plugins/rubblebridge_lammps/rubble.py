@@ -313,6 +313,11 @@ class RubbleRunner:
                         last_step = s.step()
                         self._emit(final)
                         self._write_restart(k)
+                        why = _mpi.stop_reason(self.ctx, final)
+                        if why:
+                            reason = why
+                            self.log.info("lammps-rubble: stopped at t = %.6g s: %s", t, why)
+                            break
                     k += 1
                     continue
                 if s.step() >= o.max_steps:

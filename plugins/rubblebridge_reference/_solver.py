@@ -618,6 +618,11 @@ class ReferenceRun:
                     sink(last)
                     if o.checkpoint_every and k_out % o.checkpoint_every == 0:
                         self.checkpoint(st, rt, step, t, k_out)
+                    why = ctx.should_stop(last) if ctx.should_stop is not None else None
+                    if why:
+                        reason = why
+                        self.log.info("reference: stopped at t = %.6g s (step %d): %s", t, step, why)
+                        break
                 if at_rest:
                     reason = "at_rest"
                     self.log.info("reference: nothing moves any more at t = %.6g s (step %d)", t, step)
