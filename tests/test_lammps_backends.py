@@ -78,10 +78,15 @@ def test_small_impact_physics(tmp_path, name, opts):
     assert np.linalg.norm(p1 - p0) < 1e-9 * np.linalg.norm(p0)
     tgt = setup.body.body_id == 0
     assert (m[tgt, None] * snaps[-1].velocity[tgt]).sum(0)[2] < -0.05 * abs(p0[2])
-    if opts.get("failure", True):
-        assert snaps[-1].damage.max() > 0
-    else:
-        assert snaps[-1].plastic_strain.max() > 0
+    # damage (or plastic strain) starts where the projectile hit: the target particles nearest the
+    # impact point carry far more of it than the far half of the target (fails for none or noise)
+    early = snaps[1]   # 0.5 ms: the damage front has not crossed the target yet
+    field = early.damage if opts.get("failure", True) else early.plastic_strain
+    x0 = setup.body.position
+    d = np.linalg.norm(x0 - setup.impact_point, axis=1)
+    near = tgt & (d <= np.quantile(d[tgt], 0.1))
+    far = tgt & (d >= np.quantile(d[tgt], 0.5))
+    assert field[near].mean() > 0 and field[near].mean() > 5 * field[far].mean()
     ts = res.timeseries
     e0 = ts["e_tot_J"][0]
     assert ts["e_kin_J"][-1] < ts["e_kin_J"][0]

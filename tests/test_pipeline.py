@@ -39,8 +39,19 @@ def test_all_stages_and_required_keys(done_run):
         assert key in s[stage], f"{stage}.{key}"
     assert s["impact"]["q_erg_per_g"] == pytest.approx(1e4 * s["impact"]["q_J_per_kg"])
     assert abs(s["fill"]["bulk_porosity"] - 0.40) <= 0.002
-    assert 0 < s["analysis"]["m_lr_fraction"] <= 1.0
-    assert Archive(run.archive_path).n_snapshots() >= 2
+    # the analysed M_lr is the largest fragment of the archive's last snapshot, recomputed here
+    from rubblebridge.analysis.fragments import eligible_mask, find_fragments
+
+    arc = Archive(run.archive_path)
+    last = arc.snapshot(-1)
+    body = run.load("impact").body
+    fid = find_fragments(last.position, s["analysis"]["lattice_spacing_m"], body.mass,
+                         eligible_mask(last.damage, last.eroded, body.n),
+                         link_length_factor=s["analysis"]["link_length_factor"])
+    m_lr = body.mass[fid == 0].sum() / body.mass[body.body_id == 0].sum()
+    assert s["analysis"]["m_lr_fraction"] == pytest.approx(m_lr, rel=1e-12)
+    assert s["analysis"]["time_s"] == pytest.approx(last.time, rel=1e-12)
+    assert arc.n_snapshots() >= 2
 
 
 def test_second_run_reuses_every_stage(done_run, tmp_path):
@@ -152,5 +163,12 @@ def test_mpirun_two_ranks_lammps_with_gravity(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     s = Archive(out).summaries()
     assert s["impact"]["n_ranks"] == 2 and s["impact"]["gravity"] == "kdtree"
-    assert s["analysis"]["complete"] and 0 < s["analysis"]["m_lr_fraction"] <= 1
     assert res.stdout.count("rubblebridge run ->") == 1  # one report, from rank 0
+    # the same run on one rank: the outcome agrees (2 ranks only sum in another order)
+    out1 = tmp_path / "serial.h5md"
+    res1 = subprocess.run([sys.executable, "-m", "rubblebridge", "run", str(rf), "--output", str(out1),
+                           "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert res1.returncode == 0, res1.stderr[-3000:]
+    s1 = Archive(out1).summaries()
+    assert s["analysis"]["complete"]
+    assert s["analysis"]["m_lr_fraction"] == pytest.approx(s1["analysis"]["m_lr_fraction"], rel=0.01)

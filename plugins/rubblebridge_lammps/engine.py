@@ -257,6 +257,7 @@ class Runner:
         self.t_offset = 0.0
         self.step0 = 0
         k = 1
+        self.resumed = state is not None
         if state is not None:
             k = int(state["k"]) + 1
             self.t_offset = float(state.get("t_offset", 0.0))
@@ -362,6 +363,10 @@ class Runner:
         wall_run = cnt["wall_run_s"]
         summary = {"n_particles": self.n, "n_steps": s.step(), "t_end_s": self.elapsed(),
                    "stop_reason": self.stop_reason,
+                   # MACHDYN / PERI restart files do not hold the whole material state (MAPPING.md):
+                   # a resumed run continues close to, not exactly on, the uninterrupted one
+                   "resumed": bool(getattr(self, "resumed", False)),
+                   "resumed_exact": not getattr(self, "resumed", False),
                    "wall_s": cnt["wall_s"], "wall_run_s": wall_run, "n_ranks": self.size,
                    "n_eroded": int(final.eroded.sum()) if final.eroded is not None else 0}
         if self.coupler is not None:

@@ -277,6 +277,7 @@ class RubbleRunner:
             s.lmp.set_fix_external_callback(script.GRAVITY_FIX, self.coupler, None)
         s.cmd(fix_command(setup, o))
         k = 1
+        self.resumed = state is not None
         if state is None:
             self._initial_state()
         else:
@@ -356,6 +357,8 @@ class RubbleRunner:
                    "particle_steps_per_s": self.n * nsteps / wall_run if wall_run > 0 else 0.0,
                    "n_eroded": int(final.eroded.sum()) if final is not None and final.eroded is not None else 0,
                    "gradient_correction": bool(o.gradient_correction),
+                   # fix rubble/sph writes the whole state into the restart: a resume is bit-identical
+                   "resumed": self.resumed, "resumed_exact": True,
                    "n_gradient_fallback": int(self.vec(VEC_FALLBACK)),
                    "n_gradient_fallback_max": int(max(self.fallback_max, self.vec(VEC_FALLBACK))),
                    "e_ext_J": self.vec(VEC_EEXT)}
