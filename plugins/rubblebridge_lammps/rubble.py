@@ -410,6 +410,7 @@ class RubbleRunner:
         self.need_setup = True
         if self.coupler is not None:
             self.coupler.x_ref = None
+            self.gravity.reset()   # a resumed run starts with a fresh tree too
         if self.rank == 0:
             st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(), "series": self.series}
             tmp = self.workdir / (RESTART_STATE + ".tmp")
