@@ -46,6 +46,9 @@ def test_monitor_waits_for_a_steady_window_and_resets_on_change():
     assert mon(snap(setup, 2.0, d1)) is None      # steady only since 1.5
     assert mon(snap(setup, 2.5, d1)) == "converged"
     assert mon.converged_at_s == 1.5
+    n = len(mon.history)
+    mon(snap(setup, 2.5, d1))          # the same snapshot again (a resumed solver re-emits it)
+    assert len(mon.history) == n
     # a fragment flying off changes the fragment set: no convergence across it
     mon2 = ConvergenceMonitor(setup, window_s=1.0, tol=0.01)
     x = setup.body.position.copy()

@@ -73,9 +73,12 @@ class ConvergenceMonitor:
     def __call__(self, snap: Snapshot | None) -> str | None:
         if snap is None:
             return None
-        d, mlr, nf = self.measure(snap)
-        self.history.append((float(snap.time), d, mlr, nf))
         t = float(snap.time)
+        # a resumed solver may emit again the snapshot it resumes from: it replaces the old entry
+        while self.history and self.history[-1][0] >= t * (1 - 1e-12):
+            self.history.pop()
+        d, mlr, nf = self.measure(snap)
+        self.history.append((t, d, mlr, nf))
         if t < self.window_s:
             return None
         old = [h for h in self.history if h[0] <= t - self.window_s * (1 - 1e-9)]
