@@ -190,11 +190,16 @@ def test_gravity_refresh_against_every_step(tmp_path):
 
 
 def test_resume_reproduces_bitwise(tmp_path):
-    """A run interrupted after a snapshot and resumed from its LAMMPS restart (the fix writes
-    the whole material state) ends bit-identical to the uninterrupted run."""
+    """A run with tree gravity interrupted after a snapshot and resumed from its LAMMPS restart
+    (the fix writes the whole material state) ends bit-identical to the uninterrupted run, and
+    its counters continue."""
     setup = porous_impact(radius_dx=5.0)
     opts = {"t_end": 6 * 5.0 / OLIVINE.C1, "n_snapshots": 3, "restart_every": 1}
-    full, _ = run("lammps-rubble", setup, opts, tmp_path, tag="full")
+
+    def grav():
+        return rubblebridge.backend("gravity", "kdtree", t_ramp=0.0)
+
+    full, rfull = run("lammps-rubble", setup, opts, tmp_path, grav(), tag="full")
     cls = rubblebridge.plugins.get_registry().get("solver", "lammps-rubble")
     wd = tmp_path / "resumed"
     first: list = []
@@ -210,12 +215,16 @@ def test_resume_reproduces_bitwise(tmp_path):
     ctx = StageContext(workdir=wd, seed=0, resume=False, progress=False, log=logging.getLogger("t"),
                        snapshot_sink=sink)
     with pytest.raises(Stop):
-        cls(cls.Options.from_mapping(opts, where="solver")).run(setup, None, ctx)
+        cls(cls.Options.from_mapping(opts, where="solver")).run(setup, grav(), ctx)
     rest: list = []
     ctx = StageContext(workdir=wd, seed=0, resume=True, progress=False, log=logging.getLogger("t"),
                        snapshot_sink=rest.append, last_snapshot=first[-1])
-    cls(cls.Options.from_mapping(opts, where="solver")).run(setup, None, ctx)
+    rres = cls(cls.Options.from_mapping(opts, where="solver")).run(setup, grav(), ctx)
     assert rest[-1].step == full[-1].step
+    assert rres.summary["resumed"] and rres.summary["resumed_exact"]
+    for k in ("gravity_calls", "gravity_refreshes"):
+        assert rres.summary[k] == rfull.summary[k], k
+    assert rres.timeseries["time_s"].tolist() == rfull.timeseries["time_s"].tolist()
     for k in ("position", "velocity", "density", "energy", "deviatoric_stress", "plastic_strain", "damage"):
         assert np.array_equal(getattr(rest[-1], k), getattr(full[-1], k)), k
 

@@ -211,6 +211,8 @@ class RubbleRunner:
         self.last_position = np.array(setup.body.position, copy=True)
         self.fallback_max = 0
         self.need_setup = False
+        self._prior: dict[str, float] = {}
+        self._wall0 = time.perf_counter()
 
     # -- fix access ------------------------------------------------------------------
     def vec(self, k: int) -> float:
@@ -283,6 +285,7 @@ class RubbleRunner:
         else:
             k = int(state["k"]) + 1
             self.series = {kk: list(v) for kk, v in state.get("series", {}).items()}
+            self._prior = dict(state.get("counters", {}))
             self.log.info("lammps-rubble: resuming from %s (t = %.6g s, step %d)", state["file"], state["time"],
                           state["step"])
         s.cmds(["thermo_style custom step dt", "thermo_modify lost ignore norm no flush yes"])
@@ -295,7 +298,7 @@ class RubbleRunner:
             final = self.snapshot()
             self._emit(final)
             last_step = s.step()
-        wall_run0 = time.perf_counter()
+        wall_run0 = self._wall_run0 = time.perf_counter()
         steps0 = s.step()
         bar = None
         if self.ctx.progress and self.rank == 0:
@@ -349,12 +352,13 @@ class RubbleRunner:
         if c := _mpi.comm():
             if self.size > 1:
                 final = c.bcast(final, root=0)
-        wall = time.perf_counter() - wall0
-        wall_run = time.perf_counter() - wall_run0
+        wall_part = time.perf_counter() - wall_run0
         nsteps = s.step() - steps0
-        summary = {"n_particles": self.n, "n_steps": s.step(), "t_end_s": self.elapsed(), "wall_s": wall,
+        cnt = self._counters()   # the whole run: this part plus the interrupted ones before a resume
+        wall_run = cnt["wall_run_s"]
+        summary = {"n_particles": self.n, "n_steps": s.step(), "t_end_s": self.elapsed(), "wall_s": cnt["wall_s"],
                    "wall_run_s": wall_run, "n_ranks": self.size, "stop_reason": reason,
-                   "particle_steps_per_s": self.n * nsteps / wall_run if wall_run > 0 else 0.0,
+                   "particle_steps_per_s": self.n * nsteps / wall_part if wall_part > 0 else 0.0,
                    "n_eroded": int(final.eroded.sum()) if final is not None and final.eroded is not None else 0,
                    "gradient_correction": bool(o.gradient_correction),
                    # fix rubble/sph writes the whole state into the restart: a resume is bit-identical
@@ -363,12 +367,28 @@ class RubbleRunner:
                    "n_gradient_fallback_max": int(max(self.fallback_max, self.vec(VEC_FALLBACK))),
                    "e_ext_J": self.vec(VEC_EEXT)}
         if self.coupler is not None:
-            summary.update(gravity_callback_s=self.coupler.seconds, gravity_calls=self.coupler.calls,
-                           gravity_refreshes=self.coupler.refreshes, gravity_backend_s=self.coupler.backend_seconds,
-                           gravity_share_of_run=self.coupler.seconds_in_run / wall_run if wall_run > 0 else 0.0)
+            summary.update(gravity_callback_s=cnt["gravity_callback_s"], gravity_calls=cnt["gravity_calls"],
+                           gravity_refreshes=cnt["gravity_refreshes"], gravity_backend_s=cnt["gravity_backend_s"],
+                           gravity_share_of_run=cnt["gravity_in_run_s"] / wall_run if wall_run > 0 else 0.0)
         ts = {kk: np.asarray(v) for kk, v in self.series.items()}
         self._cleanup_restarts()
         return SolverResult(final=final, n_steps=s.step(), timeseries=ts, summary=summary, log=s.text())
+
+    def _counters(self) -> dict[str, float]:
+        """Wall times (s) and gravity counters of the run so far, including the parts before a
+        resume (stored with each restart). A resumed part's set-up evaluates gravity as the
+        uninterrupted run does after writing that restart, so the counts agree."""
+        p, now = self._prior, time.perf_counter()
+        c = {"wall_s": p.get("wall_s", 0.0) + now - self._wall0,
+             "wall_run_s": p.get("wall_run_s", 0.0) + now - getattr(self, "_wall_run0", now)}
+        if self.coupler is not None:
+            g = self.coupler
+            c.update(gravity_callback_s=p.get("gravity_callback_s", 0.0) + g.seconds,
+                     gravity_calls=int(p.get("gravity_calls", 0)) + g.calls,
+                     gravity_refreshes=int(p.get("gravity_refreshes", 0)) + g.refreshes,
+                     gravity_backend_s=p.get("gravity_backend_s", 0.0) + g.backend_seconds,
+                     gravity_in_run_s=p.get("gravity_in_run_s", 0.0) + g.seconds_in_run)
+        return c
 
     def _initial_state(self) -> None:
         """Energy, damage, density and eroded flags of the body into the fix (by atom id)."""
@@ -412,7 +432,8 @@ class RubbleRunner:
             self.coupler.x_ref = None
             self.gravity.reset()   # a resumed run starts with a fresh tree too
         if self.rank == 0:
-            st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(), "series": self.series}
+            st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(), "series": self.series,
+                  "counters": self._counters()}
             tmp = self.workdir / (RESTART_STATE + ".tmp")
             tmp.write_text(json.dumps(st))
             tmp.replace(self.workdir / RESTART_STATE)
@@ -472,8 +493,14 @@ class RubbleRunner:
                "angular_momentum_z_kg_m2_s": ang[2], "e_kin_J": e_kin, "e_int_J": e_int, "e_grav_J": e_grav,
                "e_tot_J": e_kin + e_int + e_grav, "e_ext_J": e_ext, "n_eroded": float(ero.sum()),
                "n_gradient_fallback": float(nfb)}
+        # a resumed run may take again the snapshot its restart was written at: one row per step
+        again = bool(self.series.get("step")) and self.series["step"][-1] == float(step)
         for kk, v in row.items():
-            self.series.setdefault(kk, []).append(float(v))
+            col = self.series.setdefault(kk, [])
+            if again and col:
+                col[-1] = float(v)
+            else:
+                col.append(float(v))
         return Snapshot(step=step, time=t, position=pos, velocity=vel, density=rho, energy=e, damage=dmg,
                         pressure=p, plastic_strain=eps_p, eroded=ero > 0, gravity_acceleration=acc,
                         deviatoric_stress=S)
