@@ -398,26 +398,10 @@ class Runner:
         e[: len(tag)] = b.energy[tag - 1] * b.mass[tag - 1]
 
     def _raise_gravity_error(self) -> None:
-        if self.coupler is not None and self.coupler.error is not None:
-            err = self.coupler.error
-            raise SolverError(f"gravity callback failed at step {self.coupler.error_step}: "
-                              f"{type(err).__name__}: {err}", step=self.coupler.error_step) from err
+        raise_gravity_error(self.coupler)
 
     def _emit(self, snap: Snapshot | None) -> None:
-        """Hand a snapshot to ctx.snapshot_sink. Under MPI the sink runs on rank 0 only (the
-        archive is written once), except a collect-only sink that is safe everywhere — a list's
-        ``append`` or a callable with ``all_ranks = True`` — which gets the snapshot on every rank."""
-        sink = self.ctx.snapshot_sink
-        if sink is None:
-            return
-        if self.size > 1:
-            everywhere = isinstance(getattr(sink, "__self__", None), list) or getattr(sink, "all_ranks", False)
-            if everywhere:
-                snap = _mpi.comm().bcast(snap, root=0)
-            elif self.rank != 0:
-                return
-        if snap is not None:
-            sink(snap)
+        emit_snapshot(self.ctx, self.size, self.rank, snap)
 
     # -- snapshot ----------------------------------------------------------------------
     def snapshot(self) -> Snapshot | None:
@@ -505,6 +489,31 @@ class Runner:
             return 0.0
         except Exception:
             return 0.0
+
+
+def raise_gravity_error(coupler) -> None:
+    """Re-raise, as SolverError, an exception the gravity callback stored (LAMMPS swallows it)."""
+    if coupler is not None and coupler.error is not None:
+        err = coupler.error
+        raise SolverError(f"gravity callback failed at step {coupler.error_step}: "
+                          f"{type(err).__name__}: {err}", step=coupler.error_step) from err
+
+
+def emit_snapshot(ctx: StageContext, size: int, rank: int, snap: Snapshot | None) -> None:
+    """Hand a snapshot to ctx.snapshot_sink. Under MPI the sink runs on rank 0 only (the
+    archive is written once), except a collect-only sink that is safe everywhere — a list's
+    ``append`` or a callable with ``all_ranks = True`` — which gets the snapshot on every rank."""
+    sink = ctx.snapshot_sink
+    if sink is None:
+        return
+    if size > 1:
+        everywhere = isinstance(getattr(sink, "__self__", None), list) or getattr(sink, "all_ranks", False)
+        if everywhere:
+            snap = _mpi.comm().bcast(snap, root=0)
+        elif rank != 0:
+            return
+    if snap is not None:
+        sink(snap)
 
 
 def check_supported(setup: ImpactSetup) -> None:

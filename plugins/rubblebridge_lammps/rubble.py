@@ -48,7 +48,7 @@ from rubblebridge.errors import InputError, SolverError
 from rubblebridge.model import ImpactSetup, Material, Snapshot, SolverResult
 
 from . import _mpi, script
-from .engine import RESTART_STATE, Session, gather_by_tag
+from .engine import RESTART_STATE, Session, emit_snapshot, gather_by_tag, raise_gravity_error
 from .gravity import GravityCoupler
 from .options import LammpsRubbleOptions
 
@@ -401,23 +401,10 @@ class RubbleRunner:
         a[:, COL["eroded"]] = ((b.flags[tag] & 2) != 0).astype(float)
 
     def _raise_gravity_error(self) -> None:
-        if self.coupler is not None and self.coupler.error is not None:
-            err = self.coupler.error
-            raise SolverError(f"gravity callback failed at step {self.coupler.error_step}: "
-                              f"{type(err).__name__}: {err}", step=self.coupler.error_step) from err
+        raise_gravity_error(self.coupler)
 
     def _emit(self, snap):
-        sink = self.ctx.snapshot_sink
-        if sink is None:
-            return
-        if self.size > 1:
-            everywhere = isinstance(getattr(sink, "__self__", None), list) or getattr(sink, "all_ranks", False)
-            if everywhere:
-                snap = _mpi.comm().bcast(snap, root=0)
-            elif self.rank != 0:
-                return
-        if snap is not None:
-            sink(snap)
+        emit_snapshot(self.ctx, self.size, self.rank, snap)
 
     def _write_restart(self, k: int) -> None:
         every = self.o.restart_every
