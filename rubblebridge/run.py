@@ -413,9 +413,9 @@ class Run:
                       t_part=time.perf_counter())
             should_stop = None
             if monitor is not None:
-                if last is not None and rank == 0:   # the history of the interrupted part
-                    monitor.history.clear()
-                    for k in range(self.archive.n_snapshots()):
+                if last is not None and rank == 0:   # the history of the interrupted part (solvers
+                    monitor.history.clear()           # ask after each snapshot but the initial one)
+                    for k in range(1, self.archive.n_snapshots()):
                         monitor(self.archive.snapshot(k))
                 should_stop = monitor if rank == 0 else (lambda snap: None)
             ctx = self._ctx("impact", resume and last is not None, snapshot_sink=sink, last_snapshot=last,
