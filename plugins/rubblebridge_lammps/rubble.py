@@ -210,7 +210,6 @@ class RubbleRunner:
         self.series: dict[str, list[float]] = {}
         self.last_position = np.array(setup.body.position, copy=True)
         self.fallback_max = 0
-        self.need_setup = False
         self._prior: dict[str, float] = {}
         self._wall0 = time.perf_counter()
 
@@ -267,17 +266,13 @@ class RubbleRunner:
     def _run(self, state, data: Path, wall0: float) -> SolverResult:
         o, s, setup = self.o, self.s, self.setup
         restart = None if state is None else str(self._rank0_workdir / state["file"])
-        s.cmds(setup_commands(setup, self.layout, o, str(data), str(self.plugin), restart_path=restart))
         self.coupler = None
         self._tstop = math.inf
         if self.gravity is not None:
             self.coupler = RefreshingGravity(s, self.gravity, self.n, time_fn=self.eval_time,
                                              h_min=float(setup.body.h.min()), refresh=o.gravity_refresh,
                                              refresh_max=o.gravity_refresh_max, steps=o.gravity_refresh_steps)
-            s.cmd(f"fix {script.GRAVITY_FIX} all external pf/callback 1 1")
-            s.cmd(f"fix_modify {script.GRAVITY_FIX} energy yes")
-            s.lmp.set_fix_external_callback(script.GRAVITY_FIX, self.coupler, None)
-        s.cmd(fix_command(setup, o))
+        self._open(str(data), restart)
         k = 1
         self.resumed = state is not None
         if state is None:
@@ -288,7 +283,6 @@ class RubbleRunner:
             self._prior = dict(state.get("counters", {}))
             self.log.info("lammps-rubble: resuming from %s (t = %.6g s, step %d)", state["file"], state["time"],
                           state["step"])
-        s.cmds(["thermo_style custom step dt", "thermo_modify lost ignore norm no flush yes"])
         self._setup_step = s.step()
         s.cmd("run 0 post no")
         self._raise_gravity_error()
@@ -331,12 +325,8 @@ class RubbleRunner:
                 self._tstop = t_next
                 s.cmd(f"fix_modify {FIX} tstop {script._f(t_next)}")
                 nrun = int(min(o.chunk_steps, o.max_steps - s.step()))
-                pre = "no"
-                if self.need_setup:   # after a restart file: the same set-up a resume from it does
-                    pre, self.need_setup = "yes", False
-                    self._setup_step = s.step()
                 step_before = s.step()
-                s.cmd(f"run {nrun} pre {pre} post no")
+                s.cmd(f"run {nrun} pre no post no")
                 self._raise_gravity_error()
                 if s.step() == step_before:
                     raise SolverError(f"lammps-rubble: LAMMPS made no step at t = {t:.6g} s (step {step_before})",
@@ -373,6 +363,18 @@ class RubbleRunner:
         ts = {kk: np.asarray(v) for kk, v in self.series.items()}
         self._cleanup_restarts()
         return SolverResult(final=final, n_steps=s.step(), timeseries=ts, summary=summary, log=s.text())
+
+    def _open(self, data: str | None, restart: str | None) -> None:
+        """Every command up to the first run: the system (from the data file or a restart), the
+        gravity fix with its callback, fix rubble/sph, thermo."""
+        s, o = self.s, self.o
+        s.cmds(setup_commands(self.setup, self.layout, o, data, str(self.plugin), restart_path=restart))
+        if self.coupler is not None:
+            s.cmd(f"fix {script.GRAVITY_FIX} all external pf/callback 1 1")
+            s.cmd(f"fix_modify {script.GRAVITY_FIX} energy yes")
+            s.lmp.set_fix_external_callback(script.GRAVITY_FIX, self.coupler, None)
+        s.cmd(fix_command(self.setup, o))
+        s.cmds(["thermo_style custom step dt", "thermo_modify lost ignore norm no flush yes"])
 
     def _counters(self) -> dict[str, float]:
         """Wall times (s) and gravity counters of the run so far, including the parts before a
@@ -412,13 +414,7 @@ class RubbleRunner:
             return
         name = f"restart.{self.s.step()}.lammps"
         self.s.cmd(f"write_restart {self._rank0_workdir / name}")
-        # continue exactly as a run resumed from this file will: neighbour lists rebuilt and rates
-        # re-evaluated in a set-up, self-gravity evaluated afresh (bit-identical resume)
-        self.need_setup = True
-        if self.coupler is not None:
-            self.coupler.x_ref = None
-            self.gravity.reset()   # a resumed run starts with a fresh tree too
-        if self.rank == 0:
+        if self.rank == 0:   # counters and observables up to the restart (a resume adds its own set-up)
             st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(), "series": self.series,
                   "counters": self._counters()}
             tmp = self.workdir / (RESTART_STATE + ".tmp")
@@ -427,6 +423,17 @@ class RubbleRunner:
             for old in self._rank0_workdir.glob("restart.*.lammps"):
                 if old.name != name:
                     old.unlink(missing_ok=True)
+        # continue exactly as a run resumed from this file will, by reading it back: the system is
+        # rebuilt from the file (box, atom order, neighbour lists: the order of every sum), the rates
+        # re-evaluated in a set-up and self-gravity evaluated afresh, so a resume is bit-identical
+        if self.coupler is not None:
+            self.coupler.x_ref = None
+            self.gravity.reset()   # a resumed run starts with a fresh tree too
+        self.s.cmd("clear")
+        self._open(None, str(self._rank0_workdir / name))
+        self._setup_step = self.s.step()
+        self.s.cmd("run 0 post no")
+        self._raise_gravity_error()
 
     def _cleanup_restarts(self) -> None:
         if self.rank != 0:
