@@ -138,23 +138,30 @@ void FixRubbleSPH::plastic(int i, bool final)
   }
 }
 
+void FixRubbleSPH::half_kick(int i, double half, double *a)
+{
+  double **v = atom->v, **f = atom->f;
+  double *s = state[i];
+  const double mi = atom->rmass[i];
+  for (int k = 0; k < 3; k++) a[k] = f[i][k] / mi;
+  if (s[HELD] != 0.0) {
+    e_ext_local -= half * (mi * v[i][0] * a[0] + mi * v[i][1] * a[1] + mi * v[i][2] * a[2]);
+    a[0] = a[1] = a[2] = 0.0;
+  }
+  for (int k = 0; k < 3; k++) v[i][k] += half * a[k];
+  s[RHO] += half * s[DRHO];
+  s[E] += half * s[DE];
+  for (int k = 0; k < 6; k++) s[S0 + k] += half * s[DS0 + k];
+}
+
 void FixRubbleSPH::initial_integrate(int)
 {
-  double **x = atom->x, **v = atom->v, **f = atom->f;
-  double *rmass = atom->rmass;
+  double **x = atom->x, **v = atom->v;
   const double dt = update->dt, half = 0.5 * dt;
+  double a[3];
   for (int i = 0; i < atom->nlocal; i++) {
     double *s = state[i];
-    const double mi = rmass[i];
-    double a[3] = {f[i][0] / mi, f[i][1] / mi, f[i][2] / mi};
-    if (s[HELD] != 0.0) {
-      e_ext_local -= half * (mi * v[i][0] * a[0] + mi * v[i][1] * a[1] + mi * v[i][2] * a[2]);
-      a[0] = a[1] = a[2] = 0.0;
-    }
-    for (int k = 0; k < 3; k++) v[i][k] += half * a[k];
-    s[RHO] += half * s[DRHO];
-    s[E] += half * s[DE];
-    for (int k = 0; k < 6; k++) s[S0 + k] += half * s[DS0 + k];
+    half_kick(i, half, a);
     for (int k = 0; k < 3; k++) x[i][k] += dt * v[i][k];
     for (int k = 0; k < 3; k++) s[VP0 + k] = v[i][k] + half * a[k];
     s[RHOP] = s[RHO] + half * s[DRHO];
@@ -169,21 +176,12 @@ void FixRubbleSPH::initial_integrate(int)
 
 void FixRubbleSPH::final_integrate()
 {
-  double **v = atom->v, **f = atom->f;
-  double *rmass = atom->rmass;
+  double **v = atom->v;
   const double half = 0.5 * update->dt;
+  double a[3];
   for (int i = 0; i < atom->nlocal; i++) {
     double *s = state[i];
-    const double mi = rmass[i];
-    double a[3] = {f[i][0] / mi, f[i][1] / mi, f[i][2] / mi};
-    if (s[HELD] != 0.0) {
-      e_ext_local -= half * (mi * v[i][0] * a[0] + mi * v[i][1] * a[1] + mi * v[i][2] * a[2]);
-      a[0] = a[1] = a[2] = 0.0;
-    }
-    for (int k = 0; k < 3; k++) v[i][k] += half * a[k];
-    s[RHO] += half * s[DRHO];
-    s[E] += half * s[DE];
-    for (int k = 0; k < 6; k++) s[S0 + k] += half * s[DS0 + k];
+    half_kick(i, half, a);
     if (s[HELD] != 0.0)
       for (int k = 0; k < 3; k++) v[i][k] = s[VFIX0 + k];
     plastic(i, true);

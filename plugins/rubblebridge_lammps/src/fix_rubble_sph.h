@@ -66,6 +66,8 @@ class FixRubbleSPH : public Fix {
   void init_atom(int);
   void start();
   void plastic(int i, bool final);
+  //! v, rho, e, S += half * rates (held atoms: a = 0, their work booked); a: the acceleration used
+  void half_kick(int i, double half, double *a);
   void compute_dt_raw();
   void apply_dt();
 };

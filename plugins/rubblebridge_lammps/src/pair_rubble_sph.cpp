@@ -33,6 +33,14 @@ using namespace RubbleBridge;
 
 static constexpr int NTMP = 23;
 
+//! sigma / rho^2 = (S - p I) / rho^2 of the predicted state (6-storage)
+static inline void stress_over_rho2(const double *s, double *A)
+{
+  const double r2 = 1.0 / (s[RHOP] * s[RHOP]);
+  for (int k = 0; k < 3; k++) A[k] = (s[SP0 + k] - s[P]) * r2;
+  for (int k = 3; k < 6; k++) A[k] = s[SP0 + k] * r2;
+}
+
 PairRubbleSPH::PairRubbleSPH(LAMMPS *lmp) : Pair(lmp)
 {
   single_enable = 0;
@@ -198,13 +206,7 @@ void PairRubbleSPH::evaluate()
     const int i = ilist[ii];
     double *si = s[i];
     if (si[ERODED] != 0.0) continue;
-    const double ri2 = 1.0 / (si[RHOP] * si[RHOP]);
-    A_i[0] = (si[SP0 + 0] - si[P]) * ri2;
-    A_i[1] = (si[SP0 + 1] - si[P]) * ri2;
-    A_i[2] = (si[SP0 + 2] - si[P]) * ri2;
-    A_i[3] = si[SP0 + 3] * ri2;
-    A_i[4] = si[SP0 + 4] * ri2;
-    A_i[5] = si[SP0 + 5] * ri2;
+    stress_over_rho2(si, A_i);
     const double vol_i = rmass[i] / si[RHOP];
     double *ti = tmp[i];
     const int *jlist = firstneigh[i];
@@ -229,13 +231,7 @@ void PairRubbleSPH::evaluate()
       const double cb = 0.5 * (si[CS] + sj[CS]);
       const double rb = 0.5 * (si[RHOP] + sj[RHOP]);
       const double pi_ij = (-alpha * cb * mu + beta * mu * mu) / rb;
-      const double rj2 = 1.0 / (sj[RHOP] * sj[RHOP]);
-      A_j[0] = (sj[SP0 + 0] - sj[P]) * rj2;
-      A_j[1] = (sj[SP0 + 1] - sj[P]) * rj2;
-      A_j[2] = (sj[SP0 + 2] - sj[P]) * rj2;
-      A_j[3] = sj[SP0 + 3] * rj2;
-      A_j[4] = sj[SP0 + 4] * rj2;
-      A_j[5] = sj[SP0 + 5] * rj2;
+      stress_over_rho2(sj, A_j);
       double T[6];
       for (int k = 0; k < 6; k++) T[k] = A_i[k] + A_j[k];
       T[0] -= pi_ij;
