@@ -185,14 +185,6 @@ class Runner:
             return self.t_offset + self.s.fix_scalar(script.DT_FIX)
         return self.t_offset + (self.s.step() - self.step0) * self.s.dt()
 
-    def _restart_state(self) -> dict[str, Any] | None:
-        p = self.workdir / RESTART_STATE
-        if not (self.ctx.resume and p.exists()):
-            return None
-        st = json.loads(p.read_text())
-        if not (self.workdir / st["file"]).exists():
-            return None
-        return st
 
     def _write_restart(self, k: int) -> None:
         every = self.o.restart_every
@@ -220,20 +212,8 @@ class Runner:
         if self.layout.notes and self.rank == 0:
             self.log.warning("LAMMPS %s/%s material mapping approximations:\n  - %s", self.engine,
                              self.layout.pair, "\n  - ".join(self.layout.notes))
-        self.workdir.mkdir(parents=True, exist_ok=True)
-        state = self._restart_state()
-        data = self.workdir / "impact.data"
-        if self.rank == 0 and state is None:
-            script.write_data(setup, self.layout, data, o.box_padding)
-        c = _mpi.comm()
-        if c is not None and self.size > 1:
-            # ranks may have been handed different workdirs (e.g. per-process temp dirs): LAMMPS
-            # must read rank 0's files, so rank 0's paths and restart state are used everywhere
-            data = Path(c.bcast(str(data), root=0))
-            state = c.bcast(state, root=0)
-            self._rank0_workdir = Path(c.bcast(str(self.workdir), root=0))
-        else:
-            self._rank0_workdir = self.workdir
+        state, data, self._rank0_workdir = prepare_files(setup, self.layout, self.workdir, self.ctx.resume,
+                                                         o.box_padding)
         self.s = Session(self.workdir)
         self._prior: dict[str, float] = {}
         self._wall0 = self._wall_run0 = wall0
@@ -489,6 +469,29 @@ class Runner:
             return 0.0
         except Exception:
             return 0.0
+
+
+def prepare_files(setup: ImpactSetup, layout: script.Layout, workdir: Path, resume: bool,
+                  box_padding: float) -> tuple[dict[str, Any] | None, Path, Path]:
+    """(restart state or None, data file, rank 0's workdir) for a run in ``workdir``: the state of
+    the newest restart when resuming and its file exists, else the data file written (rank 0).
+    Ranks may have been handed different workdirs (e.g. per-process temp dirs): LAMMPS must read
+    rank 0's files, so rank 0's paths and restart state are used everywhere (collective)."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    state = None
+    p = workdir / RESTART_STATE
+    if resume and p.exists():
+        state = json.loads(p.read_text())
+        if not (workdir / state["file"]).exists():
+            state = None
+    data = workdir / "impact.data"
+    rank, size = _mpi.rank_size()
+    if rank == 0 and state is None:
+        script.write_data(setup, layout, data, box_padding)
+    c = _mpi.comm()
+    if c is not None and size > 1:
+        return c.bcast(state, root=0), Path(c.bcast(str(data), root=0)), Path(c.bcast(str(workdir), root=0))
+    return state, data, workdir
 
 
 def raise_gravity_error(coupler) -> None:

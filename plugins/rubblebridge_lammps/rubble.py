@@ -48,7 +48,7 @@ from rubblebridge.errors import InputError, SolverError
 from rubblebridge.model import ImpactSetup, Material, Snapshot, SolverResult
 
 from . import _mpi, script
-from .engine import RESTART_STATE, Session, emit_snapshot, gather_by_tag, raise_gravity_error
+from .engine import RESTART_STATE, Session, emit_snapshot, gather_by_tag, prepare_files, raise_gravity_error
 from .gravity import GravityCoupler
 from .options import LammpsRubbleOptions
 
@@ -237,26 +237,10 @@ class RubbleRunner:
         return tstop if t + dt >= tstop * (1 - 1e-12) else t + dt
 
     # -- run ---------------------------------------------------------------------------
-    def _restart_state(self):
-        p = self.workdir / RESTART_STATE
-        if not (self.ctx.resume and p.exists()):
-            return None
-        st = json.loads(p.read_text())
-        return st if (self.workdir / st["file"]).exists() else None
-
     def run(self) -> SolverResult:
         wall0 = time.perf_counter()
-        self.workdir.mkdir(parents=True, exist_ok=True)
-        state = self._restart_state()
-        data = self.workdir / "impact.data"
-        if self.rank == 0 and state is None:
-            script.write_data(self.setup, self.layout, data, self.o.box_padding)
-        c = _mpi.comm()
-        self._rank0_workdir = self.workdir
-        if c is not None and self.size > 1:
-            data = Path(c.bcast(str(data), root=0))
-            state = c.bcast(state, root=0)
-            self._rank0_workdir = Path(c.bcast(str(self.workdir), root=0))
+        state, data, self._rank0_workdir = prepare_files(self.setup, self.layout, self.workdir, self.ctx.resume,
+                                                         self.o.box_padding)
         self.s = Session(self.workdir)
         try:
             return self._run(state, data, wall0)
