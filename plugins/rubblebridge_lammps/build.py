@@ -10,7 +10,9 @@ Cache: ``$RUBBLEBRIDGE_CACHE`` (default ``~/.cache/rubblebridge``)
 ``/lammps-plugin/<key>/rubble.so``, the key a hash of the sources, the LAMMPS version and
 the flags, so an edited source or another LAMMPS builds anew. Concurrent first
 runs take an exclusive file lock; the object is compiled to a temporary name and renamed, so
-no process ever loads a half-written file.
+no process ever loads a half-written file. Each use stamps its entry's time; after a build
+only the ``KEEP`` most recently used entries stay (older source versions are removed; a
+process that has one loaded keeps its mapping).
 
 ``python -m rubblebridge_lammps.build`` builds it (``setup.sh`` does) and prints the path.
 """
@@ -33,6 +35,7 @@ from rubblebridge.errors import RubbleBridgeError
 SRC = Path(__file__).parent / "src"
 NAME = "rubble.so"
 FLAGS = ("-O3", "-fPIC", "-shared", "-std=c++17", "-DLAMMPS_SMALLBIG")
+KEEP = 4  # cache entries (source versions) kept after a build
 _MONTHS = ("Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec")
 
 
@@ -128,10 +131,43 @@ def compile_to(target: Path, cxx: str | None = None) -> Path:
     return target
 
 
+def _stamp(path: Path) -> None:
+    try:
+        os.utime(path.parent)       # the entry's last use
+    except OSError:                 # a read-only cache still works
+        pass
+
+
+def prune(keep: int = KEEP) -> list[Path]:
+    """Remove all but the ``keep`` most recently used cache entries; entries being built
+    (their lock held) are left alone. Returns the removed folders."""
+    root = cache_root()
+    try:
+        entries = sorted((d for d in root.iterdir() if d.is_dir()), key=lambda d: d.stat().st_mtime, reverse=True)
+    except OSError:
+        return []
+    removed = []
+    for d in entries[keep:]:
+        try:
+            with open(d / ".lock", "a") as lock:
+                try:
+                    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError:
+                    continue                # someone is building it
+                shutil.rmtree(d, ignore_errors=True)
+                removed.append(d)
+        except OSError:
+            continue
+    return removed
+
+
 def plugin_path(build: bool = True) -> Path:
     """Path of the built plugin, compiling it first when it is missing or stale."""
     path = cached_path()
-    if path.exists() or not build:
+    if path.exists():
+        _stamp(path)
+        return path
+    if not build:
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.parent / ".lock", "w") as lock:
@@ -141,6 +177,8 @@ def plugin_path(build: bool = True) -> Path:
                 compile_to(path)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+    _stamp(path)
+    prune()
     return path
 
 
