@@ -34,6 +34,7 @@ def test_prune_leaves_an_entry_being_built(tmp_path, monkeypatch):
     d = _entries(tmp_path, 3)
     with open(d[0] / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)        # another process is compiling key0
+        os.utime(d[0], (1000.0, 1000.0))        # (creating the lock touched the folder)
         removed = build.prune(keep=1)
     assert [p.name for p in removed] == ["key1"]
     assert d[0].exists() and d[2].exists()
