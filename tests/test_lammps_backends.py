@@ -64,6 +64,28 @@ class TestLpsConformance(SolverConformance):
 # --------------------------------------------------------------------------- small impacts
 
 
+def damage_localised(field: np.ndarray, setup) -> bool:
+    """The 10 % of target particles nearest the impact point carry a non-zero mean of
+    ``field`` more than 5x that of the far half of the target."""
+    tgt = setup.body.body_id == 0
+    d = np.linalg.norm(setup.body.position - setup.impact_point, axis=1)
+    near = tgt & (d <= np.quantile(d[tgt], 0.1))
+    far = tgt & (d >= np.quantile(d[tgt], 0.5))
+    return bool(field[near].mean() > 0 and field[near].mean() > 5 * field[far].mean())
+
+
+def test_damage_localised_check_can_fail():
+    """No damage, uniform damage and random noise fail the check; damage falling off with the
+    distance from the impact point passes it."""
+    setup = tiny_impact(n_side=10, speed=3000.0)
+    n = len(setup.body.mass)
+    d = np.linalg.norm(setup.body.position - setup.impact_point, axis=1)
+    assert not damage_localised(np.zeros(n), setup)
+    assert not damage_localised(np.full(n, 0.3), setup)
+    assert not damage_localised(np.random.default_rng(0).uniform(0, 1, n), setup)
+    assert damage_localised(np.exp(-d / (0.2 * d.max())), setup)
+
+
 @pytest.mark.parametrize("name,opts", [("lammps-smd", {}), ("lammps-smd", {"pair_style": "tlsph", "failure": False}),
                                        ("lammps-peri", {})])
 def test_small_impact_physics(tmp_path, name, opts):
@@ -82,11 +104,7 @@ def test_small_impact_physics(tmp_path, name, opts):
     # impact point carry far more of it than the far half of the target (fails for none or noise)
     early = snaps[1]   # 0.5 ms: the damage front has not crossed the target yet
     field = early.damage if opts.get("failure", True) else early.plastic_strain
-    x0 = setup.body.position
-    d = np.linalg.norm(x0 - setup.impact_point, axis=1)
-    near = tgt & (d <= np.quantile(d[tgt], 0.1))
-    far = tgt & (d >= np.quantile(d[tgt], 0.5))
-    assert field[near].mean() > 0 and field[near].mean() > 5 * field[far].mean()
+    assert damage_localised(field, setup)
     ts = res.timeseries
     e0 = ts["e_tot_J"][0]
     assert ts["e_kin_J"][-1] < ts["e_kin_J"][0]
