@@ -41,6 +41,8 @@ class Backend(abc.ABC):
     name: ClassVar[str]
     requires: ClassVar[tuple[str, ...]] = ()
     Options: ClassVar[type[Options]] = Options
+    #: rank among the role's defaults (highest available wins); None: never a default
+    default_priority: ClassVar[int | None] = None
 
     def __init__(self, options: Options | None = None, **kwargs: Any):
         if options is None:

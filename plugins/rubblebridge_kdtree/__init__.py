@@ -255,6 +255,7 @@ class KDTreeGravity(GravityBackend):
 
     name = "kdtree"
     requires = ("numba",)
+    default_priority = 10
     Options = KDTreeOptions
 
     def __init__(self, options=None, **kwargs):
