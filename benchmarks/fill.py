@@ -22,7 +22,7 @@ import numpy as np
 
 
 def make_pile(R: float, void: float, rng: np.random.Generator):
-    from rubblebridge.excise import GRAZING, INSIDE, Excised
+    from rubblebridge.model import GRAZING, INSIDE, Excised
     from rubblebridge.pebbles import sample_radii
     from rubblebridge.shapes import Shape
 

@@ -7,7 +7,10 @@ A backend class declares
 * ``requires`` — modules it needs to import (optional dependencies); while one
   is missing the backend is listed as unavailable with that module,
 * ``Options`` — a frozen :class:`~rubblebridge.options.Options` dataclass that
-  rejects unknown keys.
+  rejects unknown keys, deriving from the options base of its role
+  (:class:`GravityOptions`, :class:`FillerOptions`, :class:`SolverOptions`,
+  :class:`ReaccumulatorOptions`; aggregators: :class:`~rubblebridge.options.Options`),
+  whose fields the host relies on; the registry refuses a class that breaks this.
 
 It is built with ``cls(options)``; :func:`rubblebridge.backend` does that from
 keyword arguments. Units are SI at every interface.
@@ -23,12 +26,11 @@ from typing import TYPE_CHECKING, Any, Callable, ClassVar
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, Unsupported  # noqa: F401 (Unsupported: what a solver raises)
 from .options import Options, opt
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .excise import Excised
-    from .model import Aggregate, Body, ImpactSetup, Material, PebbleSet, Snapshot, SolverResult
+    from .model import Aggregate, Body, Excised, ImpactSetup, Material, PebbleSet, Snapshot, SolverResult
     from .reaccumulate import HandOff, Reaccumulation
 
 ROLES = ("aggregator", "filler", "solver", "gravity", "reaccumulator")
@@ -41,8 +43,6 @@ class Backend(abc.ABC):
     name: ClassVar[str]
     requires: ClassVar[tuple[str, ...]] = ()
     Options: ClassVar[type[Options]] = Options
-    #: rank among the role's defaults (highest available wins); None: never a default
-    default_priority: ClassVar[int | None] = None
 
     def __init__(self, options: Options | None = None, **kwargs: Any):
         if options is None:
@@ -63,19 +63,20 @@ class Backend(abc.ABC):
 
 @dataclass
 class StageContext:
-    """What a long-running stage gets besides its inputs.
+    """What a long-running stage gets besides its inputs (its fields, in order):
 
-    workdir: a directory beside the archive where the stage may keep checkpoint
-    files (REBOUND SimulationArchive, LAMMPS restart files); it survives a crash.
-    resume: True when an interrupted run is being resumed (look in workdir).
-    progress: show a progress bar. seed: the run's seed for this stage.
-    log: the logger to use (``logging``, never print).
-    snapshot_sink: solvers call it with each :class:`~rubblebridge.model.Snapshot`
-    at their output cadence; the host appends it to the archive atomically.
-    last_snapshot: on resume, the last snapshot in the archive.
-    should_stop: solvers call it after each snapshot they emit (on rank 0 with the snapshot,
-    elsewhere with None; share rank 0's answer); a reason string (e.g. ``"converged"``) ends
-    the run there (``stop_reason`` in the summary), None goes on.
+    * ``workdir`` — a directory beside the archive where the stage may keep checkpoint
+      files (REBOUND SimulationArchive, LAMMPS restart files); it survives a crash.
+    * ``seed`` — the run's seed for this stage; :meth:`rng` draws from it.
+    * ``resume`` — True when an interrupted run is being resumed (look in ``workdir``).
+    * ``progress`` — show a progress bar.
+    * ``log`` — the logger to use (``logging``, never print).
+    * ``snapshot_sink`` — solvers call it with each :class:`~rubblebridge.model.Snapshot`
+      at their output cadence; the host appends it to the archive atomically.
+    * ``last_snapshot`` — on resume, the last snapshot in the archive (else None).
+    * ``should_stop`` — solvers call it after each snapshot they emit (on rank 0 with the
+      snapshot, elsewhere with None; share rank 0's answer); a reason string (e.g.
+      ``"converged"``) ends the run there (``stop_reason`` in the summary), None goes on.
     """
 
     workdir: Path
@@ -122,26 +123,11 @@ class GravityBackend(Backend):
     def compute(self, positions: np.ndarray, masses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fresh evaluation (no state kept between calls)."""
 
-    def compute_on(self, positions: np.ndarray, masses: np.ndarray, targets: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """Fresh field of all particles on the subset ``targets`` (k,) int indices:
-        accelerations (k, 3) m s^-2 and potentials (k,) J/kg in the order of ``targets``.
-        Default: the full :meth:`compute`, sliced. A backend that overrides this must give
-        each target the same bits as the full evaluation (so a field split over MPI ranks
-        does not depend on the number of ranks)."""
-        tg = check_targets(targets, np.shape(positions)[0])
-        acc, pot = self.compute(positions, masses)
-        return acc[tg], pot[tg]
-
-    def evaluate(self, positions: np.ndarray, masses: np.ndarray, t: float | None = None,
-                 targets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate(self, positions: np.ndarray, masses: np.ndarray, t: float | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
         """Per-step evaluation for time integration: may reuse state between calls
-        (tree reuse) and applies the ramp factor min(1, t / t_ramp) when t is given.
-        With ``targets`` only those particles' rows (as :meth:`compute_on`)."""
-        if targets is None:
-            acc, pot = self.compute(positions, masses)
-        else:
-            acc, pot = self.compute_on(positions, masses, targets)
+        (tree reuse) and applies the ramp factor min(1, t / t_ramp) when t is given."""
+        acc, pot = self.compute(positions, masses)
         f = self.ramp(t)
         if f != 1.0:
             acc = acc * f
@@ -172,17 +158,6 @@ def check_particles(positions: Any, masses: Any) -> tuple[np.ndarray, np.ndarray
     return x, m
 
 
-def check_targets(targets: Any, n: int) -> np.ndarray:
-    """Validate target indices (k,) into n particles at an API boundary; returns int64."""
-    tg = np.asarray(targets)
-    if tg.ndim != 1 or (tg.size and not np.issubdtype(tg.dtype, np.integer)):
-        raise InputError(f"targets: shape {tg.shape}, dtype {tg.dtype}: must be (k,) integer indices")
-    tg = tg.astype(np.int64, copy=False)
-    if tg.size and (tg.min() < 0 or tg.max() >= n):
-        raise InputError(f"targets: indices in [{tg.min()}, {tg.max()}]: must lie in [0, {n - 1}]")
-    return tg
-
-
 # --------------------------------------------------------------------------- aggregator
 
 
@@ -199,10 +174,40 @@ class AggregatorBackend(Backend):
 # --------------------------------------------------------------------------- filler
 
 
+@dataclass(frozen=True, kw_only=True)
+class FillerOptions(Options):
+    """Options every filler backend understands: the resolution the host relies on.
+
+    The host reads ``dx`` (pebble resolution check, particle-count estimate, smallest
+    projectile), :attr:`h` (the excision's default contact gap), :meth:`site_volume` and
+    :meth:`expected_porosity` (particle-count estimate before a run). A filler's bodies
+    should have ``Body.spacing == dx`` and ``Body.h == h``. Keyword-only, so a subclass
+    may add required fields.
+    """
+
+    dx: float = opt(gt=0.0, doc="particle spacing", unit="m")
+    h_factor: float = opt(1.0, gt=0.0, le=4.0, doc="smoothing length h = h_factor * dx", unit="1")
+
+    @property
+    def h(self) -> float:
+        """Smoothing length h = h_factor * dx, m."""
+        return self.h_factor * self.dx
+
+    def site_volume(self) -> float:
+        """Volume of one particle site of a fully dense fill, m^3 (default dx^3)."""
+        return self.dx**3
+
+    def expected_porosity(self) -> float:
+        """Fraction of the shape's volume the fill is expected to leave empty (for particle
+        counts estimated before a run); default 0."""
+        return 0.0
+
+
 class FillerBackend(Backend):
     """Excised aggregate -> SPH particle body of the target."""
 
     role = "filler"
+    Options = FillerOptions
 
     @abc.abstractmethod
     def fill(self, excised: "Excised", material: "Material", ctx: StageContext) -> "Body":
@@ -244,6 +249,19 @@ class SolverBackend(Backend):
     def run(self, setup: "ImpactSetup", gravity: GravityBackend | None, ctx: StageContext) -> "SolverResult":
         ...
 
+    @classmethod
+    def verify_options(cls, problem: str, overrides: dict) -> dict:
+        """The options (a mapping for ``cls.Options.from_mapping``) to build this solver with
+        for verification problem ``problem`` (``rubblebridge verify``).
+
+        ``overrides`` holds the problem's keys: those of :class:`SolverOptions` and the verify
+        keys ``damping_time`` (s), ``alpha``, ``beta`` (:mod:`rubblebridge.verify.base`). An
+        engine may override this to rename them to its own options, drop what it need not
+        set, add its own, or raise :class:`~rubblebridge.errors.Unsupported` when it cannot
+        express the problem (recorded as a skip). Default: the overrides unchanged (a copy).
+        """
+        return dict(overrides)
+
 
 # --------------------------------------------------------------------------- reaccumulator
 
@@ -273,3 +291,29 @@ class ReaccumulatorBackend(Backend):
     @abc.abstractmethod
     def reaccumulate(self, handoff: "HandOff", ctx: StageContext) -> "Reaccumulation":
         ...
+
+
+# --------------------------------------------------------------------------- contract check
+
+#: the base class of each role
+ROLE_BASES: dict[str, type[Backend]] = {"aggregator": AggregatorBackend, "filler": FillerBackend,
+                                        "solver": SolverBackend, "gravity": GravityBackend,
+                                        "reaccumulator": ReaccumulatorBackend}
+
+
+def contract_problem(cls: type) -> str | None:
+    """Why backend class ``cls`` breaks its role's contract (None when it keeps it): it must
+    derive from its role's base and its ``Options`` from that base's options class (the
+    fields the host reads, e.g. :class:`FillerOptions` ``dx``, ``h_factor``)."""
+    base = ROLE_BASES.get(getattr(cls, "role", None))
+    if base is None:
+        return None  # the registry reports an unknown role itself
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        return f"{getattr(cls, '__name__', cls)!r} does not derive from rubblebridge.backends.{base.__name__}"
+    opts, need = getattr(cls, "Options", None), base.Options
+    if not (isinstance(opts, type) and issubclass(opts, need)):
+        name = getattr(opts, "__qualname__", repr(opts))
+        return (f"{cls.__name__}.Options = {name} does not derive from rubblebridge.backends.{need.__name__} "
+                f"(the {base.role} options the host relies on)" if need is not Options else
+                f"{cls.__name__}.Options = {name} is not a rubblebridge.options.Options dataclass")
+    return None

@@ -1,5 +1,5 @@
-"""Typed exceptions. The CLI maps :class:`InputError` to exit code 2, every other
-:class:`RubbleBridgeError` to exit code 1."""
+"""Typed exceptions. The CLI maps :class:`InputError` and :class:`Unsupported` to exit code 2,
+every other :class:`RubbleBridgeError` to exit code 1."""
 
 from __future__ import annotations
 
@@ -73,6 +73,13 @@ class SolverError(RubbleBridgeError):
         super().__init__(message)
         self.step = step
         self.particle = particle
+
+
+class Unsupported(RubbleBridgeError):
+    """A backend cannot express what it was asked for (a verification problem, a set-up
+    feature); the message says what and why. ``rubblebridge verify`` records it as a skip
+    (neither pass nor failure); elsewhere the CLI reports it as bad input (exit 2): choose
+    another backend or change the run file."""
 
 
 class ArchiveError(RubbleBridgeError):

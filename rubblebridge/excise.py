@@ -31,18 +31,17 @@ centre lies inside the shape. All SI.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .errors import InputError
+from .model import GRAZING, INSIDE, OUTSIDE, Excised  # noqa: F401 (Excised lives in model; kept importable here)
 from .options import Options, opt
 from .shapes import Shape, check_surface_point, lonlat_to_direction
 
 log = logging.getLogger("rubblebridge.excise")
-
-OUTSIDE, INSIDE, GRAZING = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -96,51 +95,6 @@ class ExciseOptions(Options):
                                ForcedPebbleOptions.from_mapping(self.forced_pebble, where="excise.forced_pebble"))
         if isinstance(self.centre, str) and self.centre != "com":
             raise InputError(f"excise.centre = {self.centre!r}: must be \"com\" or [x, y, z]")
-
-
-@dataclass(frozen=True)
-class Excised:
-    """Pebbles of an aggregate that lie in (or are cut by) a shape.
-
-    shape: the shape in the body frame (its volume centroid at the origin);
-    position (K,3) m pebble centres in the body frame; radius (K,) m after the
-    common scale factor; status (K,) int8 (1 inside, 2 grazing); inside_volume
-    (K,) m^3 of each pebble's part inside the shape; equivalent_radius (K,) m of
-    that part; pebble_id (K,) int32 index into the aggregate (the forced pebble,
-    if any, gets id ``aggregate.n``); radius_scale: the factor s; origin (3,) m:
-    the excision centre in the aggregate frame (body = aggregate - origin);
-    summary: flat numbers (see module doc).
-    """
-
-    shape: Shape
-    position: np.ndarray
-    radius: np.ndarray
-    status: np.ndarray
-    inside_volume: np.ndarray
-    equivalent_radius: np.ndarray
-    pebble_id: np.ndarray
-    radius_scale: float = 1.0
-    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    summary: dict = field(default_factory=dict, compare=False)
-
-    ARRAYS = {"position": (np.float64, (-1, 3)), "radius": (np.float64, (-1,)), "status": (np.int8, (-1,)),
-              "inside_volume": (np.float64, (-1,)), "equivalent_radius": (np.float64, (-1,)),
-              "pebble_id": (np.int32, (-1,))}
-
-    def __post_init__(self) -> None:
-        from .model import _arr, _check_n, _freeze_fields
-        _freeze_fields(self, self.ARRAYS)
-        object.__setattr__(self, "origin", _arr("Excised.origin", self.origin, np.float64, (3,)))
-        _check_n(self, tuple(self.ARRAYS), self.position.shape[0])
-        if np.any(self.radius <= 0):
-            raise InputError("Excised.radius: all radii must be > 0")
-        if not np.all(np.isin(self.status, (INSIDE, GRAZING))):
-            raise InputError("Excised.status: must be 1 (inside) or 2 (grazing)")
-        object.__setattr__(self, "radius_scale", float(self.radius_scale))
-
-    @property
-    def n(self) -> int:
-        return int(self.radius.shape[0])
 
 
 # --------------------------------------------------------------------------- helpers

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .arrays import frozen_array as _arr
 from .errors import InputError
 
 KINDS = ("sphere", "ellipsoid", "mesh")
@@ -141,7 +142,6 @@ class Shape:
     info: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
-        from .model import _arr
         if self.kind not in KINDS:
             raise InputError(f"Shape.kind = {self.kind!r}: must be one of {list(KINDS)}")
         if self.kind == "mesh":

@@ -11,45 +11,22 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
+from .arrays import check_lengths as _check_n, freeze_fields as _freeze_fields, frozen_array as _arr  # noqa: F401
 from .errors import InputError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .geometry import Shape
 
 # particle flag bits (Body.flags)
 FLAG_CONTACT = 1      #: within one h of another pebble (contact zone)
 FLAG_ERODED = 2       #: removed by erosion / failure (kept in arrays, ignored by analysis)
 
 TARGET, PROJECTILE = 0, 1  #: Body.body_id values
-
-
-def _arr(name: str, value: Any, dtype, shape: tuple, *, finite: bool = True) -> np.ndarray:
-    """Validate and freeze an array. ``shape`` uses -1 for 'any' (checked against N later)."""
-    try:
-        a = np.array(value, dtype=dtype, copy=True)
-    except (TypeError, ValueError) as e:
-        raise InputError(f"{name}: cannot convert to {np.dtype(dtype).name} array: {e}") from None
-    if a.ndim != len(shape) or any(s not in (-1, t) for s, t in zip(shape, a.shape)):
-        raise InputError(f"{name}: shape {a.shape}: must be {tuple('N' if s == -1 else s for s in shape)}")
-    if finite and a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-        raise InputError(f"{name}: contains NaN or inf")
-    a.setflags(write=False)
-    return a
-
-
-def _check_n(obj: Any, names: tuple[str, ...], n: int) -> None:
-    for nm in names:
-        a = getattr(obj, nm)
-        if a is not None and a.shape[0] != n:
-            raise InputError(f"{type(obj).__name__}.{nm}: length {a.shape[0]}: must be {n} to match the other arrays")
-
-
-def _freeze_fields(obj: Any, spec: Mapping[str, tuple]) -> None:
-    for nm, (dtype, shape) in spec.items():
-        v = getattr(obj, nm)
-        if v is not None:
-            object.__setattr__(obj, nm, _arr(f"{type(obj).__name__}.{nm}", v, dtype, shape))
+OUTSIDE, INSIDE, GRAZING = 0, 1, 2  #: Excised.status values (OUTSIDE: dropped, never stored)
 
 
 # --------------------------------------------------------------------------- pebbles
@@ -127,6 +104,52 @@ class Aggregate:
     @property
     def centre_of_mass(self) -> np.ndarray:
         return (self.mass[:, None] * self.position).sum(0) / self.mass.sum()
+
+
+# --------------------------------------------------------------------------- excised
+
+
+@dataclass(frozen=True)
+class Excised:
+    """Pebbles of an aggregate that lie in (or are cut by) a shape (MODEL.md §5).
+
+    shape: the :class:`~rubblebridge.geometry.Shape` in the body frame (its volume centroid at
+    the origin); position (K,3) m pebble centres in the body frame; radius (K,) m after the
+    common scale factor; status (K,) int8 (INSIDE 1, GRAZING 2); inside_volume (K,) m^3 of each
+    pebble's part inside the shape; equivalent_radius (K,) m of that part; pebble_id (K,) int32
+    index into the aggregate (the forced pebble, if any, gets id ``aggregate.n``); radius_scale:
+    the factor s; origin (3,) m: the excision centre in the aggregate frame (body = aggregate -
+    origin); summary: flat numbers (keys in :mod:`rubblebridge.excise`).
+    """
+
+    shape: "Shape"
+    position: np.ndarray
+    radius: np.ndarray
+    status: np.ndarray
+    inside_volume: np.ndarray
+    equivalent_radius: np.ndarray
+    pebble_id: np.ndarray
+    radius_scale: float = 1.0
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    summary: dict = field(default_factory=dict, compare=False)
+
+    ARRAYS = {"position": (np.float64, (-1, 3)), "radius": (np.float64, (-1,)), "status": (np.int8, (-1,)),
+              "inside_volume": (np.float64, (-1,)), "equivalent_radius": (np.float64, (-1,)),
+              "pebble_id": (np.int32, (-1,))}
+
+    def __post_init__(self) -> None:
+        _freeze_fields(self, self.ARRAYS)
+        object.__setattr__(self, "origin", _arr("Excised.origin", self.origin, np.float64, (3,)))
+        _check_n(self, tuple(self.ARRAYS), self.position.shape[0])
+        if np.any(self.radius <= 0):
+            raise InputError("Excised.radius: all radii must be > 0")
+        if not np.all(np.isin(self.status, (INSIDE, GRAZING))):
+            raise InputError("Excised.status: must be 1 (inside) or 2 (grazing)")
+        object.__setattr__(self, "radius_scale", float(self.radius_scale))
+
+    @property
+    def n(self) -> int:
+        return int(self.radius.shape[0])
 
 
 # --------------------------------------------------------------------------- material

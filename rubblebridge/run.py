@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import platform
 import shutil
 import subprocess
@@ -31,8 +30,9 @@ import numpy as np
 from . import runfile
 from .archive import Archive
 from .backends import StageContext
-from .errors import ArchiveError, InputError, SolverError
-from .model import Body, ImpactSetup, Snapshot
+from .errors import ArchiveError, InputError
+from .model import Body, ImpactSetup
+from .mpi import mpi_comm  # also imported from here by the CLI and verify
 
 log = logging.getLogger("rubblebridge.run")
 STAGES = runfile.STAGES
@@ -59,25 +59,6 @@ def _git_revision(where: Path) -> str:
         return r.stdout.strip() if r.returncode == 0 else ""
     except (OSError, subprocess.SubprocessError):
         return ""
-
-
-def mpi_comm():
-    """MPI.COMM_WORLD when started by mpirun/mpiexec with more than one rank, else None
-    (mpi4py is imported only then, so serial runs never initialise MPI)."""
-    size = 1
-    for var in ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"):
-        try:
-            size = max(size, int(os.environ.get(var, "1")))
-        except ValueError:
-            pass
-    if size <= 1:
-        return None
-    try:
-        from mpi4py import MPI
-    except ImportError:  # pragma: no cover - mpi4py is a dependency
-        return None
-    comm = MPI.COMM_WORLD
-    return comm if comm.Get_size() > 1 else None
 
 
 def _stage_index(stage: str | None, what: str) -> int | None:
@@ -283,7 +264,7 @@ class Run:
         name = self.config.backends[section]
         if name is None:
             return None
-        role = runfile.BACKEND_SECTIONS[section]
+        role = runfile.BACKEND_SECTIONS[section][0]
         cls = get_registry().get(role, name)
         return cls(self.config.options[section])
 
@@ -317,9 +298,9 @@ class Run:
                                                            archive=str(self.archive.path))
 
     def _h(self) -> float:
-        fill = self.config.options["fill"]
-        dx = getattr(fill, "dx", None)
-        return float(dx * getattr(fill, "h_factor", 1.0)) if dx else 0.0
+        """The fill's smoothing length h (m; FillerOptions.h), 0 without [fill] options."""
+        fill = self.config.options.get("fill")
+        return float(fill.h) if fill is not None else 0.0
 
     # -- stages -----------------------------------------------------------------
     def _stage_pebbles(self, resume: bool):
@@ -371,84 +352,11 @@ class Run:
         return make_impact(body, ex.shape, self.config.material, self._opts("impact"))
 
     def _stage_impact(self, resume: bool, rank: int = 0):
-        """All ranks build the setup and run the solver; only rank 0 writes the archive."""
-        from .projectile import impact_summary
+        """All ranks build the setup and run the solver; only rank 0 writes the archive
+        (:func:`rubblebridge.impact_stage.run_impact_stage`)."""
+        from .impact_stage import run_impact_stage
 
-        setup = self._impact_setup()
-        solver = self._backend("solver")
-        gravity = self._backend("gravity")
-        st: dict[str, Any] = {"started": False, "emitted": 0, "wall_before": 0.0, "t_part": 0.0}
-        monitor = self._convergence_monitor(setup, solver.options)
-
-        def sink(snap: Snapshot) -> None:
-            if rank != 0:
-                return
-            st["emitted"] += 1
-            # stored with the snapshot, so that a resumed stage counts the time of the killed part
-            carry = {"wall_time_s": st["wall_before"] + time.perf_counter() - st["t_part"]}
-            if not st["started"]:
-                self.archive.start_trajectory(setup.body, snap, box=setup.box, periodic=setup.periodic,
-                                              carry=carry)
-                st["started"] = True
-            else:
-                self.archive.append_snapshot(snap, carry=carry)
-
-        for attempt in (0, 1):
-            last: Snapshot | None = None
-            carried: dict[str, Any] = {}
-            if resume and self.archive.n_snapshots() > 0:
-                try:
-                    last = self.archive.snapshot(-1)
-                    carried = self.archive.snapshot_carry(-1)
-                except ArchiveError as e:  # a damaged last snapshot: start the stage over
-                    log.warning("impact: cannot resume (%s); starting the impact stage over", e)
-                    last, resume = None, False
-            if last is not None:
-                log.info("impact: resuming from snapshot at t = %.4g s (step %d)", last.time, last.step)
-                self._wall_before["impact"] = float(carried.get("wall_time_s", 0.0))
-            elif rank == 0:
-                self.archive.write_stage("impact", setup, impact_summary(setup), self.config.stage_hash("impact"),
-                                         complete=False)
-            st.update(started=last is not None, emitted=0, wall_before=self._wall_before.get("impact", 0.0),
-                      t_part=time.perf_counter())
-            should_stop = None
-            if monitor is not None:
-                if last is not None and rank == 0:   # the history of the interrupted part (solvers
-                    monitor.history.clear()           # ask after each snapshot but the initial one)
-                    for k in range(1, self.archive.n_snapshots()):
-                        monitor(self.archive.snapshot(k))
-                should_stop = monitor if rank == 0 else (lambda snap: None)
-            ctx = self._ctx("impact", resume and last is not None, snapshot_sink=sink, last_snapshot=last,
-                            should_stop=should_stop)
-            try:
-                result = solver.run(setup, gravity, ctx)
-                break
-            except SolverError as e:
-                # killed between writing a snapshot and the solver's checkpoint of it: the solver
-                # holds the checkpoint of the snapshot before (serial runs; one step back, once)
-                if attempt or last is None or st["emitted"] or mpi_comm() is not None:
-                    raise
-                log.warning("impact: the solver cannot resume from the last snapshot (%s); dropping it and "
-                            "resuming from the one before", e)
-                self.archive.truncate_trajectory(self.archive.n_snapshots() - 1)
-        if rank == 0:
-            self.archive.write_timeseries(result.timeseries)
-        summary = {**impact_summary(setup), **result.summary, "n_steps": result.n_steps,
-                   "t_end_s": result.final.time, "solver": self.config.backends["solver"],
-                   "gravity": self.config.backends["gravity"] or "none", "n_particles": setup.body.n}
-        summary.setdefault("stop_reason", "t_end")
-        if monitor is not None and rank == 0:
-            summary.update(monitor.summary())
-        return setup, summary
-
-    @staticmethod
-    def _convergence_monitor(setup: ImpactSetup, options):
-        """The host's convergence check for ``solver.stop_when_converged`` (else None)."""
-        if not getattr(options, "stop_when_converged", False):
-            return None
-        from .analysis.converge import ConvergenceMonitor
-
-        return ConvergenceMonitor.for_setup(setup, options.converge_window, options.converge_tol)
+        return run_impact_stage(self, resume, rank)
 
     def _stage_analysis(self, resume: bool):
         from .analysis import analyse_archive

@@ -51,29 +51,29 @@ SECTION_OPTIONS: dict[str, tuple[str, str]] = {
     "impact": ("rubblebridge.projectile", "ImpactOptions"),
     "analysis": ("rubblebridge.analysis", "AnalysisOptions"),
 }
-#: tables that name a backend: table -> role (the plugins choose the default, see default_backend)
-BACKEND_SECTIONS: dict[str, str] = {
-    "aggregate": "aggregator",
-    "fill": "filler",
-    "solver": "solver",
-    "gravity": "gravity",
-    "reaccumulate": "reaccumulator",  # optional stage: on only with a [reaccumulate] table
+#: tables that name a backend: table -> (role, default backend)
+BACKEND_SECTIONS: dict[str, tuple[str, str]] = {
+    "aggregate": ("aggregator", "rebound"),
+    "fill": ("filler", "lattice"),
+    "solver": ("solver", ("lammps-rubble", "lammps-smd")),  # the first one available
+    "gravity": ("gravity", "kdtree"),
+    "reaccumulate": ("reaccumulator", "rebound"),  # optional stage: on only with a [reaccumulate] table
 }
 
 
 def default_backend(section: str) -> str:
-    """The backend of a table without ``backend =``: the available backend of its role with
-    the highest ``default_priority`` (:meth:`rubblebridge.plugins.Registry.default`)."""
-    from .errors import BackendNotFound
+    """The default backend of a table: the first available of its preference list (the
+    compiled lammps-rubble needs a C++ compiler on first use; lammps-smd is the fallback)."""
+    default = BACKEND_SECTIONS[section][1]
+    if isinstance(default, str):
+        return default
     from .plugins import get_registry  # noqa: PLC0415
 
-    role = BACKEND_SECTIONS[section]
-    reg = get_registry()
-    name = reg.default(role)
-    if name is None:
-        raise BackendNotFound(f"{section}.backend: not given, and no installed {role} backend is a default "
-                              f"(declares default_priority); name one: {reg._listing(role)}")
-    return name
+    infos = {i.name: i for i in get_registry().infos(BACKEND_SECTIONS[section][0])}
+    for name in default:
+        if name in infos and infos[name].available:
+            return name
+    return default[-1]
 
 
 #: backend tables of optional stages: absent table -> stage off (backend None, nothing validated)
@@ -245,10 +245,10 @@ def _check_count(key: str, count: float, what: str, per_item: int) -> None:
 
 
 def _site_volume(fill: Any) -> float | None:
-    dx = getattr(fill, "dx", None)
-    if not isinstance(dx, (int, float)) or not dx > 0:
-        return None
-    return dx**3 / math.sqrt(2.0) if getattr(fill, "lattice", "cubic") == "hcp" else dx**3
+    """m^3 per particle site of the ``[fill]`` options (None without them)."""
+    from .backends import FillerOptions
+
+    return float(fill.site_volume()) if isinstance(fill, FillerOptions) else None
 
 
 def _shape_volume(shape: Any) -> tuple[float, str] | None:
@@ -274,8 +274,8 @@ def particle_estimate(options: Mapping[str, Any], shape_volume: float | None = N
     if v_site is None:
         return None
     vol = shape_volume if shape_volume is not None else (_shape_volume(options.get("shape")) or (None,))[0]
-    porosity = getattr(options["fill"], "bulk_porosity", 0.0)
-    porosity = porosity if isinstance(porosity, float) and 0.0 <= porosity < 1.0 else 0.0
+    porosity = float(options["fill"].expected_porosity())
+    porosity = porosity if 0.0 <= porosity < 1.0 else 0.0
     imp = options.get("impact")
     n_t = vol * (1.0 - porosity) / v_site if vol is not None else 0.0
     n_p = 4.0 / 3.0 * math.pi * imp.radius**3 / v_site if imp is not None else 0.0
@@ -389,7 +389,7 @@ def parse(data: Mapping[str, Any], *, base_dir: str | Path = ".", text: str = ""
             except InputError as e:  # a left-out table: the stages that need it cannot run
                 absent[section] = str(e)
     _check_mesh_path(options.get("shape"), Path(base_dir))
-    for section, role in BACKEND_SECTIONS.items():
+    for section, (role, default) in BACKEND_SECTIONS.items():
         if section in OPTIONAL_STAGE_SECTIONS and section not in tables:
             backends[section] = None
             continue
@@ -650,7 +650,7 @@ def _check_backends(cfg: RunConfig) -> None:
     from .plugins import get_registry
 
     stage_of = {"aggregate": "aggregate", "fill": "fill", "solver": "impact", "gravity": "impact"}
-    for section, role in BACKEND_SECTIONS.items():
+    for section, (role, _) in BACKEND_SECTIONS.items():
         name = cfg.backends.get(section)
         if name is None or section not in cfg.options or stage_of.get(section, section) not in cfg.stages:
             continue

@@ -12,16 +12,15 @@ from __future__ import annotations
 
 import rubblebridge
 from rubblebridge.backends import SolverBackend
+from rubblebridge.errors import Unsupported
 
 from .options import LammpsPeriOptions, LammpsRubbleOptions, LammpsSmdOptions
 
 
 def _unsupported(setup):
-    """Raise the verification suite's Unsupported for what LAMMPS cannot express."""
-    from ._compat import unsupported
-
+    """Raise Unsupported for what LAMMPS cannot express."""
     if setup.dimension != 3:
-        raise unsupported(f"dimension = {setup.dimension}: the LAMMPS backends run 3-D problems only")
+        raise Unsupported(f"dimension = {setup.dimension}: the LAMMPS backends run 3-D problems only")
 
 
 class _LammpsSolver(SolverBackend):
@@ -39,15 +38,8 @@ class _LammpsSolver(SolverBackend):
 def _verify_common(problem: str, overrides: dict) -> dict:
     o = dict(overrides)
     if o.pop("damping_time", 0.0):
-        raise _unsupported_error(f"{problem}: velocity damping (damping_time) is not available in the LAMMPS "
-                                 "backends")
+        raise Unsupported(f"{problem}: velocity damping (damping_time) is not available in the LAMMPS backends")
     return o
-
-
-def _unsupported_error(msg: str) -> Exception:
-    from ._compat import unsupported
-
-    return unsupported(msg)
 
 
 class LammpsSmd(_LammpsSolver):
@@ -55,7 +47,6 @@ class LammpsSmd(_LammpsSolver):
 
     name = "lammps-smd"
     engine = "smd"
-    default_priority = 10  # the default while lammps-rubble is unavailable
     Options = LammpsSmdOptions
 
     @classmethod
@@ -83,7 +74,7 @@ class LammpsPeri(_LammpsSolver):
         o.pop("alpha", None)
         o.pop("beta", None)
         if problem.startswith("planar_shock") or problem == "lithostatic_sphere":
-            raise _unsupported_error(f"{problem}: PERI has no EOS / pressure; not expressible")
+            raise Unsupported(f"{problem}: PERI has no EOS / pressure; not expressible")
         return o
 
 
@@ -93,7 +84,6 @@ class LammpsRubble(_LammpsSolver):
 
     name = "lammps-rubble"
     engine = "rubble"
-    default_priority = 20  # the default solver (above lammps-smd)
     Options = LammpsRubbleOptions
 
     @classmethod
@@ -131,12 +121,3 @@ def rubblebridge_add_backends(register):
     register.add_solver(LammpsRubble)
     register.add_solver(LammpsSmd)
     register.add_solver(LammpsPeri)
-
-
-@rubblebridge.hookimpl
-def rubblebridge_add_commands(commands):
-    from . import cli
-
-    commands.add("export", cli.configure_export, cli.main_export,
-                 help="export a run as a LAMMPS data file + input script (runs without Python)")
-    commands.add("import", cli.configure_import, cli.main_import, help="turn LAMMPS dumps into a run archive")

@@ -1,6 +1,5 @@
 """CLI glue: ``rubblebridge export lammps RUN_FILE OUTDIR`` and
-``rubblebridge import lammps DUMP... --output RUN.h5`` (added through the plugin's
-``rubblebridge_add_commands`` hook)."""
+``rubblebridge import lammps DUMP... --output RUN.h5`` (registered by rubblebridge.cli)."""
 
 from __future__ import annotations
 

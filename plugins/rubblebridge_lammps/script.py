@@ -56,14 +56,14 @@ def check_periodic_width(setup: ImpactSetup, engine: str, options) -> None:
     """PERI bond families need a periodic box wider than two horizons (plus skin)."""
     if engine != "peri" or setup.box is None:
         return
-    from ._compat import unsupported
+    from rubblebridge.errors import Unsupported
 
     dx = setup.body.spacing
     need = 2.0 * (options.horizon + options.neighbor_skin) * dx
     for a in range(3):
         L = setup.box[1][a] - setup.box[0][a]
         if setup.periodic[a] and L < need:
-            raise unsupported(f"periodic axis {'xyz'[a]} is {L:g} m wide: PERI needs > 2 (horizon + skin) = "
+            raise Unsupported(f"periodic axis {'xyz'[a]} is {L:g} m wide: PERI needs > 2 (horizon + skin) = "
                               f"{need:g} m (horizon = {options.horizon} dx)")
 
 

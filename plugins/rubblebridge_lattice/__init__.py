@@ -21,14 +21,13 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable
 
 import rubblebridge
-from rubblebridge.backends import FillerBackend, StageContext
+from rubblebridge.backends import FillerBackend, FillerOptions, StageContext
 from rubblebridge.errors import InputError
-from rubblebridge.lattice import LATTICES
-from rubblebridge.options import Options, opt
+from rubblebridge.lattice import LATTICES, site_volume
+from rubblebridge.options import opt
 
 if TYPE_CHECKING:  # pragma: no cover
-    from rubblebridge.excise import Excised
-    from rubblebridge.model import Body, Material
+    from rubblebridge.model import Body, Excised, Material
 
 log = logging.getLogger("rubblebridge.fill")
 
@@ -40,11 +39,11 @@ RNG_STREAM = 6
 
 
 @dataclass(frozen=True)
-class LatticeOptions(Options):
-    """Options of the ``lattice`` filler (run-file table ``[fill]``). SI units."""
+class LatticeOptions(FillerOptions):
+    """Options of the ``lattice`` filler (run-file table ``[fill]``). SI units. ``dx`` and
+    ``h_factor`` (h = h_factor dx) come from :class:`~rubblebridge.backends.FillerOptions`."""
 
     dx: float = opt(gt=0.0, doc="lattice spacing (hcp: nearest-neighbour distance)", unit="m")
-    h_factor: float = opt(1.0, gt=0.0, le=4.0, doc="smoothing length h = h_factor * dx", unit="1")
     lattice: str = opt("cubic", choices=LATTICES, doc="cubic (V_site = dx^3) or hcp (dx^3/sqrt 2)")
     profile: str = opt("solid-inside", choices=PROFILE_CHOICES,
                        doc="radial porosity profile phi(r) = k f(r) inside each pebble; "
@@ -62,10 +61,13 @@ class LatticeOptions(Options):
     calibration_tol: float = opt(0.002, gt=0.0, le=0.05,
                                  doc="largest allowed |realised - requested| bulk porosity", unit="1")
 
-    @property
-    def h(self) -> float:
-        """Smoothing length, m."""
-        return self.h_factor * self.dx
+    def site_volume(self) -> float:
+        """m^3 per site: dx^3 (cubic) or dx^3 / sqrt 2 (hcp)."""
+        return site_volume(self.dx, self.lattice)
+
+    def expected_porosity(self) -> float:
+        """``bulk_porosity`` (0 for ``monolith-solid``, which ignores it)."""
+        return 0.0 if self.body == "monolith-solid" else self.bulk_porosity
 
 
 class LatticeFiller(FillerBackend):
@@ -73,7 +75,6 @@ class LatticeFiller(FillerBackend):
 
     name = "lattice"
     requires = ("numba", "scipy")
-    default_priority = 10
     Options = LatticeOptions
 
     def __init__(self, options: LatticeOptions | None = None, *,

@@ -19,7 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..excise import GRAZING, INSIDE  # noqa: E402
+from ..model import GRAZING, INSIDE  # noqa: E402
 from ..pebbles import radius_cdf  # noqa: E402
 
 
@@ -55,7 +55,7 @@ def fit_alpha(r: np.ndarray, r_min: float, r_max: float) -> float:
 def plot_size_histogram(excised: Any, path: str | Path, *, alpha: float | None = None,
                         r_min: float | None = None, r_max: float | None = None, n_bins: int = 30,
                         dpi: int = 120) -> Path:
-    """Write the size histogram PNG of an :class:`~rubblebridge.excise.Excised`; returns its path.
+    """Write the size histogram PNG of an :class:`~rubblebridge.model.Excised`; returns its path.
 
     alpha, r_min, r_max (m): the sampler's power law (radii as sampled, i.e. before the
     common radius scale, which is applied here); defaults: fitted / observed.

@@ -20,14 +20,10 @@ engine understands natively:
   quasi-static relaxation; 0 = off (no built-in problem uses it at present);
 * ``alpha``, ``beta``: Monaghan artificial viscosity coefficients.
 
-Another engine maps them to its own options with an optional classmethod on its
-solver class::
-
-    @classmethod
-    def verify_options(cls, problem: str, overrides: dict) -> dict: ...
-
-which returns the options to build that engine with (it may raise
-:class:`Unsupported`).
+Another engine maps them to its own options by overriding
+:meth:`~rubblebridge.backends.SolverBackend.verify_options` (the default returns
+the overrides unchanged), which returns the options to build that engine with
+(it may raise :class:`Unsupported`).
 """
 
 from __future__ import annotations
@@ -42,6 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, ClassVar, Iterable
 
 from ..backends import GravityBackend, StageContext
+from ..errors import Unsupported  # noqa: F401 (re-exported: a problem or engine raises it)
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..model import ImpactSetup, Material, Snapshot, SolverResult
@@ -107,10 +104,6 @@ class Skipped:
 
     def to_dict(self) -> dict[str, Any]:
         return {"problem": self.problem, "skipped": True, "reason": self.reason, "passed": None}
-
-
-class Unsupported(Exception):
-    """Raised by a problem or engine that cannot express a problem (reason in the message)."""
 
 
 class Problem(abc.ABC):
@@ -205,15 +198,12 @@ def get_problem(problem: "Problem | str") -> Problem:
 
 
 def make_solver(engine: str, problem: str, overrides: dict):
-    """The engine's solver built with the problem's overrides (translated by the
-    engine's ``verify_options`` classmethod when it has one)."""
+    """The engine's solver built with the problem's overrides, translated by its
+    :meth:`~rubblebridge.backends.SolverBackend.verify_options`."""
     from ..plugins import get_registry
 
     cls = get_registry().get("solver", engine)
-    options = dict(overrides)
-    hook = getattr(cls, "verify_options", None)
-    if hook is not None:
-        options = dict(hook(problem, options))
+    options = dict(cls.verify_options(problem, dict(overrides)))
     return cls(cls.Options.from_mapping(options, where="solver"))
 
 

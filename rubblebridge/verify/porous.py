@@ -39,7 +39,7 @@ def porous_sphere(radius: float = 10.0, dx: float = 1.0, porosity: float = 0.30,
     """A rubble-pile sphere (m) filled by the real ``lattice`` filler at h = dx: a Body."""
     import rubblebridge
     from ..backends import StageContext
-    from ..excise import GRAZING, INSIDE, Excised
+    from ..model import GRAZING, INSIDE, Excised
     from ..shapes import Shape
 
     rng = np.random.default_rng(seed)
