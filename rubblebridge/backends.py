@@ -43,6 +43,8 @@ class Backend(abc.ABC):
     name: ClassVar[str]
     requires: ClassVar[tuple[str, ...]] = ()
     Options: ClassVar[type[Options]] = Options
+    #: rank among the role's defaults (highest available wins); None: never a default
+    default_priority: ClassVar[int | None] = None
 
     def __init__(self, options: Options | None = None, **kwargs: Any):
         if options is None:
@@ -123,11 +125,26 @@ class GravityBackend(Backend):
     def compute(self, positions: np.ndarray, masses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fresh evaluation (no state kept between calls)."""
 
-    def evaluate(self, positions: np.ndarray, masses: np.ndarray, t: float | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """Per-step evaluation for time integration: may reuse state between calls
-        (tree reuse) and applies the ramp factor min(1, t / t_ramp) when t is given."""
+    def compute_on(self, positions: np.ndarray, masses: np.ndarray, targets: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh field of all particles on the subset ``targets`` (k,) int indices:
+        accelerations (k, 3) m s^-2 and potentials (k,) J/kg in the order of ``targets``.
+        Default: the full :meth:`compute`, sliced. A backend that overrides this must give
+        each target the same bits as the full evaluation (so a field split over MPI ranks
+        does not depend on the number of ranks)."""
+        tg = check_targets(targets, np.shape(positions)[0])
         acc, pot = self.compute(positions, masses)
+        return acc[tg], pot[tg]
+
+    def evaluate(self, positions: np.ndarray, masses: np.ndarray, t: float | None = None,
+                 targets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Per-step evaluation for time integration: may reuse state between calls
+        (tree reuse) and applies the ramp factor min(1, t / t_ramp) when t is given.
+        With ``targets`` only those particles' rows (as :meth:`compute_on`)."""
+        if targets is None:
+            acc, pot = self.compute(positions, masses)
+        else:
+            acc, pot = self.compute_on(positions, masses, targets)
         f = self.ramp(t)
         if f != 1.0:
             acc = acc * f
@@ -156,6 +173,17 @@ def check_particles(positions: Any, masses: Any) -> tuple[np.ndarray, np.ndarray
     if not np.all(np.isfinite(m)) or np.any(m < 0):
         raise InputError("masses: must be finite and >= 0")
     return x, m
+
+
+def check_targets(targets: Any, n: int) -> np.ndarray:
+    """Validate target indices (k,) into n particles at an API boundary; returns int64."""
+    tg = np.asarray(targets)
+    if tg.ndim != 1 or (tg.size and not np.issubdtype(tg.dtype, np.integer)):
+        raise InputError(f"targets: shape {tg.shape}, dtype {tg.dtype}: must be (k,) integer indices")
+    tg = tg.astype(np.int64, copy=False)
+    if tg.size and (tg.min() < 0 or tg.max() >= n):
+        raise InputError(f"targets: indices in [{tg.min()}, {tg.max()}]: must lie in [0, {n - 1}]")
+    return tg
 
 
 # --------------------------------------------------------------------------- aggregator

@@ -1,4 +1,5 @@
-"""Command line: ``rubblebridge run|validate|backends|info|verify|analyse|campaign|export|import``.
+"""Command line: ``rubblebridge run|validate|backends|info|verify|crossval|analyse|campaign`` and
+the commands plugins add (``rubblebridge_add_commands``: the LAMMPS plugin's ``export|import``).
 
 Exit codes: 0 success; 2 bad input (missing or broken file, unknown key or
 section, bad value, unknown backend) with a one-line message and no traceback;
@@ -27,15 +28,16 @@ EXTERNAL_COMMANDS: dict[str, tuple[str, str, str, str]] = {
                 "analyse an impact archive (fragments, M_lr, bound/unbound, figures)"),
     "campaign": ("rubblebridge.analysis.cli", "configure_campaign", "main_campaign",
                  "run a Q*_D campaign over impactor radius or speed"),
-    "export": ("rubblebridge_lammps.cli", "configure_export", "main_export",
-               "export a run as a LAMMPS data file + input script (runs without Python)"),
-    "import": ("rubblebridge_lammps.cli", "configure_import", "main_import",
-               "turn LAMMPS dumps into a run archive"),
 }
 
 
 class _Parser(argparse.ArgumentParser):
+    #: appended to an unknown-command error: the plugins that failed to load
+    note = ""
+
     def error(self, message: str):  # usage errors are bad input: exit 2, one line
+        if self.note and "invalid choice" in message:
+            message = f"{message}; {self.note}"
         self.exit(2, f"rubblebridge: error: {message}\n")
 
 
@@ -173,7 +175,8 @@ def _cmd_info(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(registry=None) -> argparse.ArgumentParser:
+    """The host's commands, then those plugins add (``registry``: default the process-wide one)."""
     from . import __version__
     from .runfile import STAGES
 
@@ -216,7 +219,41 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, conf, main, help_) in EXTERNAL_COMMANDS.items():
         sp = sub.add_parser(name, help=help_)
         sp.set_defaults(func=_external(module, conf, main, sp))
+    from .errors import PluginError
+    from .plugins import get_registry
+
+    registry = registry if registry is not None else get_registry()
+    for cmd in registry.commands.values():
+        if cmd.name in sub.choices:
+            raise PluginError(f"plugin {cmd.plugin}: command {cmd.name!r} is a rubblebridge command already; "
+                              "a plugin command needs another name")
+        _add_plugin_command(sub, cmd)
+    if registry.broken_plugins:
+        p.note = "plugins that failed to load: " + ", ".join(f"{k} ({v})" for k, v in registry.broken_plugins.items())
+        p.epilog = p.note
     return p
+
+
+def _add_plugin_command(sub, cmd) -> None:
+    """Add a plugin's command; a ``configure`` that fails leaves a command that says so (exit 1)."""
+    scratch = _Parser(prog=f"rubblebridge {cmd.name}", add_help=False)
+    try:
+        cmd.configure(scratch)
+    except Exception as e:  # one broken plugin command must not break the others
+        log.debug("plugin %s: command %s: configure failed: %s", cmd.plugin, cmd.name, e)
+        sp = sub.add_parser(cmd.name, help=f"{cmd.help} (unavailable: its plugin failed)")
+        sp.add_argument("rest", nargs=argparse.REMAINDER)
+        err = (f"command {cmd.name!r} (plugin {cmd.plugin}) is not available: its configure failed "
+               f"({type(e).__name__}: {e})")
+
+        def fail(args):
+            raise RubbleBridgeError(err)
+
+        sp.set_defaults(func=fail)
+        return
+    sp = sub.add_parser(cmd.name, help=cmd.help, parents=[scratch], description=scratch.description,
+                        epilog=scratch.epilog)
+    sp.set_defaults(func=cmd.main)
 
 
 def _external(module: str, conf: str, main: str, parser: argparse.ArgumentParser) -> Callable:

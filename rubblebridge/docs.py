@@ -38,12 +38,15 @@ def reference() -> str:
             continue
         out += [f"### `[{section}]`", "", (cls.__doc__ or "").strip().split("\n")[0], "", *_table(cls), ""]
     reg = get_registry()
-    for section, (role, default) in runfile.BACKEND_SECTIONS.items():
+    for section, role in runfile.BACKEND_SECTIONS.items():
         extra = ' (`backend = "none"`: no self-gravity)' if section == "gravity" else ""
-        if isinstance(default, str):
-            dflt = f'`backend = "{default}"` by default'
-        else:
+        default = [i.name for i in reg.defaults(role)]  # highest default_priority first
+        if len(default) == 1:
+            dflt = f'`backend = "{default[0]}"` by default'
+        elif default:
             dflt = "by default `backend = " + '`, else `'.join(f'"{d}"' for d in default) + "` (the first available)"
+        else:
+            dflt = "no default (name one)"
         out += [f"### `[{section}]` — {role} backends, {dflt}{extra}", ""]
         for info in reg.infos(role):
             doc = (info.cls.__doc__ or "").strip().split("\n")[0]

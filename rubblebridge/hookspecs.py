@@ -20,20 +20,26 @@ entry-point group, exactly like the default plugins in ``plugins/``::
     def rubblebridge_add_backends(register):
         register.add_gravity(MyGravity)
 
-Roles (see :mod:`rubblebridge.backends` for the base class of each):
+Roles (see :mod:`rubblebridge.backends` for the base class of each; the backends the
+shipped plugins register, for orientation only: ``rubblebridge backends`` lists what is
+installed, and a table without ``backend =`` gets the available backend of its role with
+the highest ``default_priority``, a class attribute the plugins declare):
 
 ============= ===================================================== =========================
-role          does                                                   default backends
+role          does                                                   shipped backends
 ============= ===================================================== =========================
 aggregator    pebbles -> settled gravitational aggregate             ``rebound``
 filler        excised aggregate -> SPH particle body                 ``lattice``
-solver        impact setup -> trajectory (snapshots in the archive)  ``lammps-smd``,
+solver        impact setup -> trajectory (snapshots in the archive)  ``lammps-rubble``,
+                                                                     ``lammps-smd``,
                                                                      ``lammps-peri``,
                                                                      ``reference``
 gravity       positions, masses -> accelerations, potentials (SI)    ``kdtree``, ``direct``
 reaccumulator fragments + free particles after the impact, as        ``rebound``
               spheres -> gravitational re-accumulation (Q*_D)
 ============= ===================================================== =========================
+
+A plugin may also add ``rubblebridge`` subcommands (:func:`rubblebridge_add_commands`).
 
 Where the contract lives (everything a plugin author needs, SI units throughout):
 
@@ -61,7 +67,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 import pluggy
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .plugins import BackendRegister
+    from .plugins import BackendRegister, CommandRegister
 
 hookspec = pluggy.HookspecMarker("rubblebridge")
 hookimpl = pluggy.HookimplMarker("rubblebridge")
@@ -77,6 +83,26 @@ def rubblebridge_add_backends(register: "BackendRegister") -> None:
     ``register.add(cls)``; the role is read from ``cls.role``). A class whose
     ``requires`` modules do not import is still registered and listed as
     unavailable, with the missing module, so users learn what to install.
+    """
+
+
+@hookspec
+def rubblebridge_add_commands(commands: "CommandRegister") -> None:
+    """Add subcommands to the ``rubblebridge`` command line.
+
+    Call ``commands.add(name, configure, main, help="...")``: ``configure(parser)`` adds the
+    command's arguments to its ``argparse`` parser (it runs whenever the command line is
+    built, so keep it light and import engines inside ``main``); ``main(args) -> int``
+    runs the command and returns its exit status. Raise
+    :class:`~rubblebridge.errors.InputError` for bad input (exit 2, one line) and another
+    :class:`~rubblebridge.errors.RubbleBridgeError` for a runtime failure (exit 1). A name
+    already taken by a host command or another plugin is a
+    :class:`~rubblebridge.errors.PluginError` naming both; a plugin whose hook or
+    ``configure`` fails leaves its command reporting that, the other commands unaffected::
+
+        @rubblebridge.hookimpl
+        def rubblebridge_add_commands(commands):
+            commands.add("export", configure_export, main_export, help="export a run as ...")
     """
 
 

@@ -3,7 +3,10 @@
 The manager is created on first use by :func:`get_registry`. It loads the
 plugins of the ``rubblebridge`` entry-point group (the default plugins are
 registered that way too); ``RUBBLEBRIDGE_DISABLE_PLUGIN_AUTOLOAD=1`` skips the
-entry points of third-party distributions and loads only the built-in defaults.
+entry points of third-party distributions and loads only the plugins shipped in the
+``rubblebridge`` distribution itself (:func:`shipped_plugins`, read from its entry points).
+The registry also holds the CLI commands plugins add and picks each role's default
+backend (:meth:`Registry.default`: the available one with the highest ``default_priority``).
 """
 
 from __future__ import annotations
@@ -12,8 +15,9 @@ import importlib
 import importlib.metadata as md
 import logging
 import os
+import re
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 import pluggy
 
@@ -25,9 +29,19 @@ log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "rubblebridge"
 DISABLE_AUTOLOAD_ENV = "RUBBLEBRIDGE_DISABLE_PLUGIN_AUTOLOAD"
-#: plugins shipped in this distribution (loaded even when autoload is disabled)
-DEFAULT_PLUGINS = ("rubblebridge_direct", "rubblebridge_kdtree", "rubblebridge_rebound",
-                   "rubblebridge_lattice", "rubblebridge_reference", "rubblebridge_lammps")
+#: the distribution whose own entry points are its shipped plugins
+DISTRIBUTION = "rubblebridge"
+
+
+def shipped_plugins() -> tuple[md.EntryPoint, ...]:
+    """The entry points of the ``rubblebridge`` group that the ``rubblebridge`` distribution
+    itself declares (its pyproject.toml): the plugins shipped with it, loaded even when
+    autoload is disabled. Empty when the distribution is not installed."""
+    try:
+        dist = md.distribution(DISTRIBUTION)
+    except md.PackageNotFoundError:  # pragma: no cover - run from a bare source tree
+        return ()
+    return tuple(ep for ep in dist.entry_points if ep.group == ENTRY_POINT_GROUP)
 
 
 @dataclass(frozen=True)
@@ -113,11 +127,50 @@ class BackendRegister:
                               f"{getattr(cls, 'role', None)!r}")
 
 
+_COMMAND_NAME = re.compile(r"[a-z][a-z0-9_-]{0,39}")
+
+
+@dataclass(frozen=True)
+class Command:
+    """A ``rubblebridge NAME ...`` subcommand added by a plugin: ``configure(parser)`` adds
+    its arguments to an argparse parser, ``main(args) -> int`` runs it (the exit status)."""
+
+    name: str
+    configure: Callable[[Any], None]
+    main: Callable[[Any], int]
+    help: str
+    plugin: str
+
+
+class CommandRegister:
+    """Handed to ``rubblebridge_add_commands``; collects CLI subcommands."""
+
+    def __init__(self) -> None:
+        self._commands: dict[str, Command] = {}
+        self._plugin = "?"
+
+    def add(self, name: str, configure: Callable[[Any], None], main: Callable[[Any], int], help: str = "") -> None:
+        """Add ``rubblebridge <name>``; a name taken by another plugin is a PluginError naming both."""
+        if not isinstance(name, str) or not _COMMAND_NAME.fullmatch(name):
+            raise PluginError(f"plugin {self._plugin}: command name {name!r}: must be 1-40 lower-case letters, "
+                              "digits, '-' or '_', starting with a letter")
+        for what, fn in (("configure", configure), ("main", main)):
+            if not callable(fn):
+                raise PluginError(f"plugin {self._plugin}: command {name!r}: {what} = {fn!r} is not callable")
+        if name in self._commands and self._commands[name].plugin != self._plugin:
+            raise PluginError(f"command {name!r} registered twice (by {self._commands[name].plugin} and "
+                              f"{self._plugin}); uninstall one of them")
+        self._commands[name] = Command(name, configure, main, str(help or ""), self._plugin)
+
+
 class Registry:
     """Backends by role and name, with availability."""
 
-    def __init__(self, pm: pluggy.PluginManager, entries: dict, broken: dict[str, str]):
+    def __init__(self, pm: pluggy.PluginManager, entries: dict, broken: dict[str, str],
+                 commands: dict[str, "Command"] | None = None):
         self.pm = pm
+        #: CLI subcommands added by plugins, by name, in registration order
+        self.commands: dict[str, Command] = dict(commands or {})
         self._infos: dict[tuple[str, str], BackendInfo] = {}
         for (role, name), (cls, plugin) in entries.items():
             missing = _missing_requirement(cls)
@@ -132,6 +185,22 @@ class Registry:
 
     def names(self, role: str) -> list[str]:
         return [i.name for i in self.infos(role)]
+
+    def defaults(self, role: str) -> list[BackendInfo]:
+        """The backends of ``role`` that declare a ``default_priority``, highest first
+        (ties: by name), available or not."""
+        ranked = [i for i in self.infos(role) if getattr(i.cls, "default_priority", None) is not None]
+        return sorted(ranked, key=lambda i: (-i.cls.default_priority, i.name))
+
+    def default(self, role: str) -> str | None:
+        """The default backend of ``role``: the available one with the highest
+        ``default_priority``; when none of them is available, the lowest-ranked one (its
+        ``get`` names what is missing); None when no backend of the role declares a priority."""
+        ranked = self.defaults(role)
+        for info in ranked:
+            if info.available:
+                return info.name
+        return ranked[-1].name if ranked else None
 
     def get(self, role: str, name: str, where: str | None = None) -> type[Backend]:
         """The class of a backend; ``where`` names the run-file table in messages."""
@@ -167,8 +236,8 @@ def _entry_points() -> Iterable[md.EntryPoint]:
 def build_registry(extra_plugins: Iterable[Any] = (), autoload: bool | None = None) -> Registry:
     """Create a plugin manager, load plugins, collect backends.
 
-    Default plugins are imported directly; other distributions' entry points are
-    loaded unless ``autoload`` is False (default: the environment variable
+    The plugins shipped in this distribution are always loaded; other distributions' entry
+    points are loaded unless ``autoload`` is False (default: the environment variable
     ``RUBBLEBRIDGE_DISABLE_PLUGIN_AUTOLOAD`` unset). A plugin that fails to
     import is reported (not fatal) so one broken plugin does not hide the others.
     """
@@ -177,18 +246,20 @@ def build_registry(extra_plugins: Iterable[Any] = (), autoload: bool | None = No
     pm = pluggy.PluginManager("rubblebridge")
     pm.add_hookspecs(hookspecs)
     broken: dict[str, str] = {}
-    for modname in DEFAULT_PLUGINS:
+    shipped = shipped_plugins()
+    for ep in shipped:
         try:
-            mod = importlib.import_module(modname)
-        except Exception as e:  # a default plugin missing its engine must not break the host
-            broken[modname] = f"{type(e).__name__}: {e}"
-            log.debug("default plugin %s failed to import: %s", modname, e)
+            mod = ep.load()
+        except Exception as e:  # a shipped plugin missing its engine must not break the host
+            broken[ep.value] = f"{type(e).__name__}: {e}"
+            log.debug("shipped plugin %s failed to import: %s", ep.value, e)
             continue
-        if pm.get_plugin(modname) is None:
-            pm.register(mod, name=modname)
+        if pm.get_plugin(ep.value) is None:
+            pm.register(mod, name=ep.value)
     if autoload:
+        ours = {ep.value for ep in shipped}
         for ep in _entry_points():
-            if ep.value in DEFAULT_PLUGINS or pm.get_plugin(ep.value) is not None:
+            if ep.value in ours or pm.get_plugin(ep.value) is not None:
                 continue
             try:
                 mod = ep.load()
@@ -212,7 +283,17 @@ def build_registry(extra_plugins: Iterable[Any] = (), autoload: bool | None = No
         except Exception as e:
             broken[impl.plugin_name] = f"{type(e).__name__}: {e}"
             log.warning("plugin %s failed in rubblebridge_add_backends: %s", impl.plugin_name, e)
-    return Registry(pm, register._entries, broken)
+    commands = CommandRegister()
+    for impl in reversed(pm.hook.rubblebridge_add_commands.get_hookimpls()):
+        commands._plugin = impl.plugin_name
+        try:
+            impl.function(commands=commands)
+        except PluginError:
+            raise
+        except Exception as e:  # its commands are missing; the other plugins' work
+            broken[impl.plugin_name] = f"{type(e).__name__}: {e}"
+            log.warning("plugin %s failed in rubblebridge_add_commands: %s", impl.plugin_name, e)
+    return Registry(pm, register._entries, broken, commands._commands)
 
 
 _registry: Registry | None = None

@@ -264,7 +264,7 @@ class Run:
         name = self.config.backends[section]
         if name is None:
             return None
-        role = runfile.BACKEND_SECTIONS[section][0]
+        role = runfile.BACKEND_SECTIONS[section]
         cls = get_registry().get(role, name)
         return cls(self.config.options[section])
 

@@ -51,29 +51,29 @@ SECTION_OPTIONS: dict[str, tuple[str, str]] = {
     "impact": ("rubblebridge.projectile", "ImpactOptions"),
     "analysis": ("rubblebridge.analysis", "AnalysisOptions"),
 }
-#: tables that name a backend: table -> (role, default backend)
-BACKEND_SECTIONS: dict[str, tuple[str, str]] = {
-    "aggregate": ("aggregator", "rebound"),
-    "fill": ("filler", "lattice"),
-    "solver": ("solver", ("lammps-rubble", "lammps-smd")),  # the first one available
-    "gravity": ("gravity", "kdtree"),
-    "reaccumulate": ("reaccumulator", "rebound"),  # optional stage: on only with a [reaccumulate] table
+#: tables that name a backend: table -> role (the plugins choose the default, see default_backend)
+BACKEND_SECTIONS: dict[str, str] = {
+    "aggregate": "aggregator",
+    "fill": "filler",
+    "solver": "solver",
+    "gravity": "gravity",
+    "reaccumulate": "reaccumulator",  # optional stage: on only with a [reaccumulate] table
 }
 
 
 def default_backend(section: str) -> str:
-    """The default backend of a table: the first available of its preference list (the
-    compiled lammps-rubble needs a C++ compiler on first use; lammps-smd is the fallback)."""
-    default = BACKEND_SECTIONS[section][1]
-    if isinstance(default, str):
-        return default
+    """The backend of a table without ``backend =``: the available backend of its role with
+    the highest ``default_priority`` (:meth:`rubblebridge.plugins.Registry.default`)."""
+    from .errors import BackendNotFound
     from .plugins import get_registry  # noqa: PLC0415
 
-    infos = {i.name: i for i in get_registry().infos(BACKEND_SECTIONS[section][0])}
-    for name in default:
-        if name in infos and infos[name].available:
-            return name
-    return default[-1]
+    role = BACKEND_SECTIONS[section]
+    reg = get_registry()
+    name = reg.default(role)
+    if name is None:
+        raise BackendNotFound(f"{section}.backend: not given, and no installed {role} backend is a default "
+                              f"(declares default_priority); name one: {reg._listing(role)}")
+    return name
 
 
 #: backend tables of optional stages: absent table -> stage off (backend None, nothing validated)
@@ -389,7 +389,7 @@ def parse(data: Mapping[str, Any], *, base_dir: str | Path = ".", text: str = ""
             except InputError as e:  # a left-out table: the stages that need it cannot run
                 absent[section] = str(e)
     _check_mesh_path(options.get("shape"), Path(base_dir))
-    for section, (role, default) in BACKEND_SECTIONS.items():
+    for section, role in BACKEND_SECTIONS.items():
         if section in OPTIONAL_STAGE_SECTIONS and section not in tables:
             backends[section] = None
             continue
@@ -650,7 +650,7 @@ def _check_backends(cfg: RunConfig) -> None:
     from .plugins import get_registry
 
     stage_of = {"aggregate": "aggregate", "fill": "fill", "solver": "impact", "gravity": "impact"}
-    for section, (role, _) in BACKEND_SECTIONS.items():
+    for section, role in BACKEND_SECTIONS.items():
         name = cfg.backends.get(section)
         if name is None or section not in cfg.options or stage_of.get(section, section) not in cfg.stages:
             continue

@@ -461,3 +461,54 @@ def test_accuracy_1e5_vs_direct(name):
 class TestKDTreeConformance(GravityConformance):
     backend_name = "kdtree"
     rtol = 2e-3
+
+
+# ----------------------------------------------------------------------------- targets
+
+
+def test_targets_equal_the_full_evaluation_to_the_bit():
+    """compute_on / evaluate(targets=): only the leaves holding targets are walked and
+    evaluated, and each target gets the bits of the full evaluation, so a field split
+    over ranks (each its own atoms) does not depend on the number of ranks. Also through
+    tree reuse, with the target set changing between calls (lists extended to the union)."""
+    n = 6000
+    x = clumpy(n, seed=81) * 300.0
+    m = np.random.default_rng(82).uniform(1e6, 2e6, n)
+    g = kd()
+    a, p = g.compute(x, m)
+    left = np.flatnonzero(x[:, 0] < np.median(x[:, 0]))           # a spatial half, as one rank's atoms
+    a_l, p_l = g.compute_on(x, m, left)
+    assert np.array_equal(a_l, a[left]) and np.array_equal(p_l, p[left])
+    # broken on purpose: a rank that saw only its own atoms' masses gets another field
+    m_own = np.zeros(n)
+    m_own[left] = m[left]
+    a_bad, _ = g.compute_on(x, m_own, left)
+    assert np.abs(a_bad - a[left]).max() > 0.1 * np.abs(a[left]).max()
+    # a spatial half touches about half the leaves: the subset is not computed in full and sliced
+    st = g.last_stats
+    assert st["n_leaves_evaluated"] < 0.7 * st["n_leaves"]
+    scattered = np.random.default_rng(83).permutation(n)[:500]     # unsorted, any order
+    a_s, p_s = g.compute_on(x, m, scattered)
+    assert np.array_equal(a_s, a[scattered]) and np.array_equal(p_s, p[scattered])
+    # per-step path: two "ranks" (each its half, halves swapping) against one full evaluate
+    full, ranks = kd(n_steps=4), (kd(n_steps=4), kd(n_steps=4))
+    rng = np.random.default_rng(84)
+    xk = x.copy()
+    for k in range(6):
+        xk = xk + rng.normal(size=x.shape) * 0.02
+        af, pf = full.evaluate(xk, m, t=None)
+        own = (xk[:, 0] < np.median(xk[:, 0])) ^ bool(k % 2)
+        for r, sel in ((ranks[0], np.flatnonzero(own)), (ranks[1], np.flatnonzero(~own))):
+            ar, pr = r.evaluate(xk, m, targets=sel)
+            assert r.last_reused == full.last_reused
+            assert np.array_equal(ar, af[sel]) and np.array_equal(pr, pf[sel]), k
+    assert full.n_reuses >= 3   # the reuse path was exercised
+
+
+def test_targets_out_of_range_are_refused():
+    x = uniform_sphere(100, seed=85)
+    m = np.ones(100)
+    with pytest.raises(InputError, match=r"targets.*\[0, 99\]"):
+        kd().compute_on(x, m, np.array([3, 100]))
+    with pytest.raises(InputError, match="targets"):
+        kd().evaluate(x, m, targets=np.array([0.5]))

@@ -166,6 +166,74 @@ def test_mpirun_two_ranks_agrees_with_reference(tmp_path):
         assert np.abs(z[k] - x).max() <= TOL * np.abs(x).max(), k
 
 
+_MPI_GRAVITY_SCRIPT = """
+import logging, sys
+from pathlib import Path
+import numpy as np
+sys.path.insert(0, {tests!r})
+import rubblebridge, rubblebridge.plugins
+from rubblebridge.backends import StageContext
+from rubblebridge_kdtree import KDTreeGravity
+from test_lammps_rubble import porous_impact
+from mpi4py import MPI
+
+
+class Recording(KDTreeGravity):   # kdtree without reuse: each call is a fresh build, recorded
+    def evaluate(self, positions, masses, t=None, targets=None):
+        acc, pot = super().evaluate(positions, masses, t, targets)
+        self.seen = (np.array(positions), np.array(masses), targets, acc, pot)
+        return acc, pot
+
+
+setup = porous_impact()
+cls = rubblebridge.plugins.get_registry().get("solver", "lammps-rubble")
+snaps = []
+ctx = StageContext(workdir=Path({wd!r}), seed=0, resume=False, progress=False, log=logging.getLogger("t"),
+                   snapshot_sink=snaps.append)
+g = Recording(Recording.Options(t_ramp=0.0, reuse={reuse}))
+opts = {{"t_end": 1.0, "n_snapshots": 1, "max_steps": 60, "gravity_refresh_steps": 7}}
+r = cls(cls.Options.from_mapping(opts, where="solver")).run(setup, g, ctx)
+parts = MPI.COMM_WORLD.gather(g.seen, root=0)
+if MPI.COMM_WORLD.Get_rank() == 0:
+    s = snaps[-1]
+    x, m = parts[0][0], parts[0][1]
+    acc, pot = np.full((len(m), 3), np.nan), np.full(len(m), np.nan)
+    for xx, mm, tg, a, p in parts:   # every rank saw the same positions and masses, and its own targets
+        assert np.array_equal(xx, x) and np.array_equal(mm, m)
+        acc[tg], pot[tg] = a, p
+    np.savez({out!r}, x=x, m=m, acc=acc, pot=pot, n_targets=[len(p[2]) for p in parts],
+             position=s.position, velocity=s.velocity, refreshes=r.summary["gravity_refreshes"],
+             n_ranks=r.summary["n_ranks"], rank_max=r.summary["gravity_backend_s_rank_max"])
+"""
+
+
+@pytest.mark.slow
+def test_mpirun_gravity_each_rank_its_own_atoms(tmp_path):
+    """mpirun -np 2: each rank evaluates the kdtree field on its own atoms (positions shared, the
+    same tree on both): the two halves of the last evaluation put together equal a serial
+    evaluation of the same positions to the bit, and the 2-rank run with gravity agrees with the
+    serial run like the gravity-free runs do (TOL: SPH summation order under MPI)."""
+    setup = porous_impact()
+    script = tmp_path / "mpi_grav.py"
+    out = tmp_path / "mpi_grav.npz"
+    script.write_text(_MPI_GRAVITY_SCRIPT.format(tests=str(Path(__file__).parent), wd=str(tmp_path / "w"),
+                                                 out=str(out), reuse=False))
+    p = subprocess.run([str(BIN / "mpirun"), "-np", "2", sys.executable, str(script)], capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+    z = np.load(out)
+    assert int(z["n_ranks"]) == 2 and min(z["n_targets"]) > 0 and sum(z["n_targets"]) == setup.body.n
+    full_a, full_p = rubblebridge.backend("gravity", "kdtree", t_ramp=0.0).compute(z["x"], z["m"])
+    assert np.array_equal(z["acc"], full_a) and np.array_equal(z["pot"], full_p)
+    grav = rubblebridge.backend("gravity", "kdtree", t_ramp=0.0)
+    snaps, res = run("lammps-rubble", setup, {"t_end": 1.0, "n_snapshots": 1, "max_steps": 60,
+                                              "gravity_refresh_steps": 7}, tmp_path, grav)
+    assert int(z["refreshes"]) == res.summary["gravity_refreshes"]
+    for k in ("position", "velocity"):
+        x = np.asarray(getattr(snaps[-1], k))
+        assert np.abs(z[k] - x).max() <= TOL * np.abs(x).max(), k
+
+
 def test_gravity_refresh_against_every_step(tmp_path):
     """Held self-gravity (refresh at 0.05 h) against every-step gravity on a slowly deforming
     sphere: the applied accelerations differ by < 1e-3 of the field, while the field is

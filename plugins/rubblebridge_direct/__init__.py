@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import rubblebridge
-from rubblebridge.backends import GravityBackend, GravityOptions, check_particles
+from rubblebridge.backends import GravityBackend, GravityOptions, check_particles, check_targets
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,17 @@ class DirectGravity(GravityBackend):
 
         x, m = check_particles(positions, masses)
         acc, pot = direct_sum(x, m, self.options.softening)
+        G = self.options.G
+        return acc * G, pot * G
+
+    def compute_on(self, positions, masses, targets):
+        """The field of all particles on ``targets`` (k,) only, bit-identical to those rows of
+        :meth:`compute`: accelerations (k, 3) m s^-2, potentials (k,) J/kg."""
+        from ._kernel import direct_sum_on
+
+        x, m = check_particles(positions, masses)
+        tg = check_targets(targets, x.shape[0])
+        acc, pot = direct_sum_on(x, m, self.options.softening, tg)
         G = self.options.G
         return acc * G, pot * G
 

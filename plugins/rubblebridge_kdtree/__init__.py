@@ -54,6 +54,14 @@ Algorithm (numba, parallel over leaves, ``cache=True``, no jitclass):
   build time) of that box. Otherwise it rebuilds. ``last_reused``,
   ``n_builds``, ``n_reuses`` and ``last_excursion`` report what happened; the
   result then equals :func:`evaluate_lists` over the kept lists.
+* **Targets** (:meth:`KDTreeGravity.compute_on`, ``evaluate(..., targets=)``): the
+  tree is built over all particles, but only the leaves that hold a target are
+  walked and evaluated (their groups' phase 1 included). A leaf's lists and sums do
+  not depend on which other leaves are evaluated, so every target gets the same bits
+  as in the full evaluation: a field split over MPI ranks (each rank its own atoms,
+  the same tree on every rank) does not depend on the number of ranks. Stored lists
+  cover the leaves evaluated so far since the build; a call that needs more leaves
+  walks the union (same lists for the old leaves).
 
 Defaults as MODEL.md §9 except ``n_emax`` = 16 (MODEL: 8; published optimum
 4-16): measured 1.4x faster at equal or lower error on uniform and clumpy sets.
@@ -72,7 +80,7 @@ from typing import Literal
 import numpy as np
 
 import rubblebridge
-from rubblebridge.backends import GravityBackend, GravityOptions, check_particles
+from rubblebridge.backends import GravityBackend, GravityOptions, check_particles, check_targets
 from rubblebridge.options import opt
 
 log = logging.getLogger("rubblebridge.kdtree")
@@ -213,12 +221,30 @@ def build_tree(x: np.ndarray, m: np.ndarray, options: KDTreeOptions) -> tuple[Tr
     return tree, P, ms
 
 
-def make_lists(tree: Tree) -> Lists:
-    """Interaction lists of every leaf of ``tree``."""
+def all_leaves(tree: Tree) -> np.ndarray:
+    """Leaf mask (2**depth,) uint8 selecting every leaf."""
+    return np.ones(1 << tree.depth, dtype=np.uint8)
+
+
+def leaf_mask(tree: Tree, targets: np.ndarray) -> np.ndarray:
+    """Leaf mask (2**depth,) uint8 of the leaves holding the particles ``targets`` (original indices)."""
+    inv = np.empty(tree.n, dtype=np.int64)
+    inv[tree.idx] = np.arange(tree.n)
+    first = (1 << tree.depth) - 1
+    leaf = np.searchsorted(tree.lo[first:], inv[targets], side="right") - 1
+    mask = np.zeros(1 << tree.depth, dtype=np.uint8)
+    mask[leaf] = 1
+    return mask
+
+
+def make_lists(tree: Tree, leafmask: np.ndarray | None = None) -> Lists:
+    """Interaction lists of the leaves of ``tree`` selected by ``leafmask`` (default: every
+    leaf; the others get empty lists)."""
     from . import _interact
 
     t = tree
-    return Lists(*_interact.make_lists(t.lo, t.hi, t.wk, t.ctr, t.rcell, t.depth, _nthreads()))
+    mask = all_leaves(t) if leafmask is None else leafmask
+    return Lists(*_interact.make_lists(t.lo, t.hi, t.wk, t.ctr, t.rcell, t.depth, _nthreads(), mask))
 
 
 def _mass_scale(m: np.ndarray) -> float:
@@ -234,18 +260,20 @@ def _finish(acc, pot, scale, mscale, options):
 
 
 def evaluate_lists(tree: Tree, lists: Lists, x: np.ndarray, m: np.ndarray,
-                   options: KDTreeOptions) -> tuple[np.ndarray, np.ndarray]:
+                   options: KDTreeOptions, leafmask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Fresh evaluation over given lists: the tree's membership and lists, cell
     moments recomputed from positions x (N, 3) m and masses m (N,) kg.
-    Returns accelerations (N, 3) m s^-2 and potentials (N,) J/kg."""
+    Returns accelerations (N, 3) m s^-2 and potentials (N,) J/kg (0 outside
+    ``leafmask``, default every leaf)."""
     from . import _interact, _tree
 
     mscale = _mass_scale(m)
     P, ms = _tree.gather(tree.scaled(x), m / mscale, tree.idx)
     node = _tree.moments(P, ms, tree.lo, tree.hi, tree.box, tree.depth, False)[0]
+    mask = all_leaves(tree) if leafmask is None else leafmask
     acc, pot = _interact.eval_lists(P, ms, tree.idx, tree.lo, tree.hi, node, tree.depth,
                                     options.softening / tree.scale**2, options.quadrupole,
-                                    lists.pp_ptr, lists.pp, lists.pc_ptr, lists.pc, _nthreads())
+                                    lists.pp_ptr, lists.pp, lists.pc_ptr, lists.pc, _nthreads(), mask)
     return _finish(acc, pot, tree.scale, mscale, options)
 
 
@@ -255,6 +283,7 @@ class KDTreeGravity(GravityBackend):
 
     name = "kdtree"
     requires = ("numba",)
+    default_priority = 10
     Options = KDTreeOptions
 
     def __init__(self, options=None, **kwargs):
@@ -265,6 +294,7 @@ class KDTreeGravity(GravityBackend):
         """Forget the kept tree; the next :meth:`evaluate` rebuilds."""
         self.tree: Tree | None = None
         self.lists: Lists | None = None
+        self.listed: np.ndarray | None = None   # leaf mask of the stored lists
         self._served = 0
         self.last_reused = False
         self.last_excursion = math.nan
@@ -282,7 +312,17 @@ class KDTreeGravity(GravityBackend):
         with _thread_budget(x.shape[0]):
             return self._compute(x, m)
 
-    def _compute(self, x, m):
+    def compute_on(self, positions, masses, targets):
+        """Fresh field on the particles ``targets`` (k,) only: accelerations (k, 3) m s^-2
+        and potentials (k,) J/kg, bit-identical to the rows of :meth:`compute`. Only the
+        leaves holding targets are walked and evaluated (the tree is built over all)."""
+        x, m = check_particles(positions, masses)
+        tg = check_targets(targets, x.shape[0])
+        with _thread_budget(x.shape[0]):
+            acc, pot = self._compute(x, m, tg)
+        return acc[tg], pot[tg]
+
+    def _compute(self, x, m, targets=None):
         from . import _interact
 
         n = x.shape[0]
@@ -291,32 +331,47 @@ class KDTreeGravity(GravityBackend):
         o = self.options
         mscale = _mass_scale(m)
         t, P, ms = build_tree(x, m / mscale, o)
+        mask = all_leaves(t) if targets is None else leaf_mask(t, targets)
         acc, pot, npp, npc = _interact.fused(P, ms, t.idx, t.lo, t.hi, t.node, t.wk, t.ctr, t.rcell, t.depth,
-                                             o.softening / t.scale**2, o.quadrupole, _nthreads())
-        self.last_stats = self._stats(t, npp, npc)
+                                             o.softening / t.scale**2, o.quadrupole, _nthreads(), mask)
+        self.last_stats = self._stats(t, npp, npc, mask)
         return _finish(acc, pot, t.scale, mscale, o)
 
     @staticmethod
-    def _stats(t: Tree, npp: np.ndarray, npc: np.ndarray) -> dict[str, float]:
+    def _stats(t: Tree, npp: np.ndarray, npc: np.ndarray, mask: np.ndarray) -> dict[str, float]:
         first = (1 << t.depth) - 1
-        counts = (t.hi - t.lo)[first:]
-        n = max(t.n, 1)
+        sel = mask.astype(bool)
+        counts = (t.hi - t.lo)[first:][sel]
+        npp, npc = npp[sel], npc[sel]
+        n = max(int(counts.sum()), 1)
         # PP pairs per particle (sources over all PP leaves, own leaf included)
         sizes = counts.astype(np.float64)
-        return {"n_leaves": float(1 << t.depth), "depth": float(t.depth),
+        return {"n_leaves": float(1 << t.depth), "depth": float(t.depth), "n_leaves_evaluated": float(sel.sum()),
                 "pc_per_particle": float(np.sum(npc * counts)) / n,
                 "pp_leaves_per_leaf": float(np.mean(npp)),
                 "mean_leaf_size": float(np.mean(sizes))}
 
     # --------------------------------------------------------------- per step
-    def evaluate(self, positions, masses, t=None):
+    def evaluate(self, positions, masses, t=None, targets=None):
         """Per-step evaluation with tree reuse (see module docstring) and the
-        ramp factor min(1, t / t_ramp). Sets ``last_reused``."""
+        ramp factor min(1, t / t_ramp). Sets ``last_reused``. With ``targets``
+        (k,) the rows of those particles only, bit-identical to the full call's
+        (the reuse decision depends on all positions, not on the targets)."""
         x, m = check_particles(positions, masses)
+        tg = None if targets is None else check_targets(targets, x.shape[0])
         with _thread_budget(x.shape[0]):
-            return self._evaluate(x, m, t)
+            acc, pot = self._evaluate(x, m, t, tg)
+        return (acc, pot) if tg is None else (acc[tg], pot[tg])
 
-    def _evaluate(self, x, m, t):
+    def _lists_for(self, tr: Tree, mask: np.ndarray) -> Lists:
+        """Stored lists covering the leaves of ``mask`` (walks the union with the leaves listed so far)."""
+        if self.lists is not None and self.listed is not None and not np.any(mask & ~self.listed):
+            return self.lists
+        union = mask if self.listed is None else (mask | self.listed)
+        self.lists, self.listed = make_lists(tr, union), union
+        return self.lists
+
+    def _evaluate(self, x, m, t, targets=None):
         o = self.options
         n = x.shape[0]
         if n == 0:
@@ -333,10 +388,11 @@ class KDTreeGravity(GravityBackend):
             self.last_excursion = exc
             if exc <= o.r_save:
                 node = _tree.moments(P, ms, tr.lo, tr.hi, tr.box, tr.depth, False)[0]
-                L = self.lists
+                mask = all_leaves(tr) if targets is None else leaf_mask(tr, targets)
+                L = self._lists_for(tr, mask)
                 acc, pot = _interact.eval_lists(P, ms, tr.idx, tr.lo, tr.hi, node, tr.depth,
                                                 o.softening / tr.scale**2, o.quadrupole,
-                                                L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads())
+                                                L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask)
                 acc, pot = _finish(acc, pot, tr.scale, mscale, o)
                 reused = True
                 self._served += 1
@@ -345,12 +401,13 @@ class KDTreeGravity(GravityBackend):
             from . import _interact
 
             tr, P, ms = build_tree(x, m, o)
-            L = make_lists(tr)
+            mask = all_leaves(tr) if targets is None else leaf_mask(tr, targets)
+            L = make_lists(tr, mask)
             acc, pot = _interact.eval_lists(P, ms, tr.idx, tr.lo, tr.hi, tr.node, tr.depth,
                                             o.softening / tr.scale**2, o.quadrupole,
-                                            L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads())
+                                            L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask)
             acc, pot = _finish(acc, pot, tr.scale, mscale, o)
-            self.tree, self.lists = (tr, L) if o.reuse else (None, None)
+            self.tree, self.lists, self.listed = (tr, L, mask) if o.reuse else (None, None, None)
             self._served = 1
             self.n_builds += 1
             self.last_excursion = 0.0

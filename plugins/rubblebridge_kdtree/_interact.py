@@ -332,6 +332,21 @@ def _layout(depth):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _active_groups(lo, hi, depth, leafmask):  # pragma: no cover - compiled
+    """Ids (0..ngroups-1) of the groups holding at least one non-empty leaf with leafmask set."""
+    nleaf, first, glev, sh, ngroups, gfirst = _layout(depth)
+    out = np.empty(ngroups, dtype=np.int64)
+    k = 0
+    for g in range(ngroups):
+        for q in range(g << sh, (g + 1) << sh):
+            if leafmask[q] and hi[first + q] > lo[first + q]:
+                out[k] = g
+                k += 1
+                break
+    return out[:k]
+
+
+@numba.njit(cache=True)
 def _walk_buffers():  # pragma: no cover - compiled
     """Initial per-thread buffers of the walk: pc, frontier ids and levels, two stacks (grown on demand)."""
     return (np.empty(512, dtype=np.int32), np.empty(512, dtype=np.int64), np.empty(512, dtype=np.int64),
@@ -340,23 +355,25 @@ def _walk_buffers():  # pragma: no cover - compiled
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
 def _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, fill, pp_ptr, pp, pc_ptr, pc,
-              npp_all, npc_all):  # pragma: no cover - compiled
-    """Both walks of every leaf, group by group. fill = False: only the list
-    lengths, into npp_all, npc_all. fill = True: the lists themselves into the
-    CSR arrays (pp_ptr, pp, pc_ptr, pc) sized by a counting pass."""
+              npp_all, npc_all, leafmask):  # pragma: no cover - compiled
+    """Both walks of every leaf with leafmask set, group by group. fill = False: only
+    the list lengths, into npp_all, npc_all. fill = True: the lists themselves into
+    the CSR arrays (pp_ptr, pp, pc_ptr, pc) sized by a counting pass. A leaf's lists
+    do not depend on which other leaves are walked."""
     nleaf, first, glev, sh, ngroups, gfirst = _layout(depth)
+    act = _active_groups(lo, hi, depth, leafmask)
+    nact = act.shape[0]
     for t in prange(nthreads):
         none = np.empty(0, dtype=np.int32)
         pcg, fr, frl, stack, lstack = _walk_buffers()
-        for g in range(t, ngroups, nthreads):
+        for ga in range(t, nact, nthreads):
+            g = act[ga]
             G = gfirst + g
-            if hi[G] == lo[G]:
-                continue
             npcg, nfr, pcg, fr, frl, stack, lstack = _phase1(G, glev, depth, wk, ctr, rcell, pcg, fr, frl,
                                                              stack, lstack)
             for q in range(g << sh, (g + 1) << sh):
                 A = first + q
-                if hi[A] == lo[A]:
+                if hi[A] == lo[A] or not leafmask[q]:
                     continue
                 if fill:
                     c0 = pc_ptr[q]
@@ -371,21 +388,22 @@ def _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, fill, pp_ptr, pp, pc_ptr,
 
 
 @numba.njit(cache=True, error_model="numpy")
-def count_lists(lo, hi, wk, ctr, rcell, depth, nthreads):  # pragma: no cover
-    """List lengths (npp, npc) of every leaf, (nleaf,) each."""
+def count_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask):  # pragma: no cover
+    """List lengths (npp, npc) of the leaves with leafmask set (0 elsewhere), (nleaf,) each."""
     nleaf = 1 << depth
     npp_all = np.zeros(nleaf, dtype=np.int64)
     npc_all = np.zeros(nleaf, dtype=np.int64)
     ptr = np.zeros(1, dtype=np.int64)
     ids = np.empty(0, dtype=np.int32)
-    _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, False, ptr, ids, ptr, ids, npp_all, npc_all)
+    _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, False, ptr, ids, ptr, ids, npp_all, npc_all, leafmask)
     return npp_all, npc_all
 
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
-def fused(P, ms, idx, lo, hi, node, wk, ctr, rcell, depth, zeta, quad, nthreads):  # pragma: no cover
-    """Walk and evaluate leaf by leaf without storing the lists. Returns
-    acc (N, 3), pot (N,) and the per-leaf list lengths npp, npc."""
+def fused(P, ms, idx, lo, hi, node, wk, ctr, rcell, depth, zeta, quad, nthreads, leafmask):  # pragma: no cover
+    """Walk and evaluate leaf by leaf without storing the lists, the leaves with
+    leafmask set only. Returns acc (N, 3), pot (N,) (0 for the particles of the
+    other leaves) and the per-leaf list lengths npp, npc."""
     n = P.shape[1]
     nleaf, first, glev, sh, ngroups, gfirst = _layout(depth)
     acc = np.zeros((n, 3))
@@ -393,6 +411,8 @@ def fused(P, ms, idx, lo, hi, node, wk, ctr, rcell, depth, zeta, quad, nthreads)
     npp_all = np.zeros(nleaf, dtype=np.int64)
     npc_all = np.zeros(nleaf, dtype=np.int64)
     maxleaf = _max_leaf(lo, hi, depth)
+    act = _active_groups(lo, hi, depth, leafmask)
+    nact = act.shape[0]
     for t in prange(nthreads):
         cap = 512
         pp = np.empty(cap, dtype=np.int32)
@@ -402,15 +422,14 @@ def fused(P, ms, idx, lo, hi, node, wk, ctr, rcell, depth, zeta, quad, nthreads)
         sz = np.empty(cap * maxleaf, dtype=np.float32)
         sm = np.empty(cap * maxleaf, dtype=np.float32)
         cb = np.empty((10, cap), dtype=np.float32)
-        for g in range(t, ngroups, nthreads):
+        for ga in range(t, nact, nthreads):
+            g = act[ga]
             G = gfirst + g
-            if hi[G] == lo[G]:
-                continue
             npcg, nfr, pc, fr, frl, stack, lstack = _phase1(G, glev, depth, wk, ctr, rcell, pc, fr, frl,
                                                             stack, lstack)
             for q in range(g << sh, (g + 1) << sh):
                 A = first + q
-                if hi[A] == lo[A]:
+                if hi[A] == lo[A] or not leafmask[q]:
                     continue
                 npp, npc = walk_leaf(A, depth, fr, frl, nfr, wk, ctr, rcell, pp, pc, npcg, stack, lstack)
                 if npp > pp.shape[0] or npc > pc.shape[0] or max(npp, npc) > cap:
@@ -433,10 +452,11 @@ def fused(P, ms, idx, lo, hi, node, wk, ctr, rcell, depth, zeta, quad, nthreads)
 
 
 @numba.njit(cache=True, error_model="numpy")
-def make_lists(lo, hi, wk, ctr, rcell, depth, nthreads):  # pragma: no cover
-    """Stored interaction lists: CSR arrays (pp_ptr, pp, pc_ptr, pc) over leaves."""
+def make_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask):  # pragma: no cover
+    """Stored interaction lists: CSR arrays (pp_ptr, pp, pc_ptr, pc) over leaves
+    (empty for the leaves without leafmask)."""
     nleaf = 1 << depth
-    npp_all, npc_all = count_lists(lo, hi, wk, ctr, rcell, depth, nthreads)
+    npp_all, npc_all = count_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask)
     pp_ptr = np.zeros(nleaf + 1, dtype=np.int64)
     pc_ptr = np.zeros(nleaf + 1, dtype=np.int64)
     for q in range(nleaf):
@@ -444,13 +464,16 @@ def make_lists(lo, hi, wk, ctr, rcell, depth, nthreads):  # pragma: no cover
         pc_ptr[q + 1] = pc_ptr[q] + npc_all[q]
     pp = np.empty(pp_ptr[nleaf], dtype=np.int32)
     pc = np.empty(pc_ptr[nleaf], dtype=np.int32)
-    _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, True, pp_ptr, pp, pc_ptr, pc, npp_all, npc_all)
+    _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, True, pp_ptr, pp, pc_ptr, pc, npp_all, npc_all, leafmask)
     return pp_ptr, pp, pc_ptr, pc
 
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
-def eval_lists(P, ms, idx, lo, hi, node, depth, zeta, quad, pp_ptr, pp, pc_ptr, pc, nthreads):  # pragma: no cover
-    """Accelerations (N, 3) and potentials (N,) from stored lists and current moments."""
+def eval_lists(P, ms, idx, lo, hi, node, depth, zeta, quad, pp_ptr, pp, pc_ptr, pc, nthreads,
+               leafmask):  # pragma: no cover
+    """Accelerations (N, 3) and potentials (N,) from stored lists and current moments,
+    for the particles of the leaves with leafmask set (0 for the others; their lists
+    must be stored)."""
     n = P.shape[1]
     nleaf, first, glev, sh, ngroups, gfirst = _layout(depth)
     acc = np.zeros((n, 3))
@@ -461,16 +484,19 @@ def eval_lists(P, ms, idx, lo, hi, node, depth, zeta, quad, pp_ptr, pp, pc_ptr, 
     for q in range(nleaf):
         cap_pp = max(cap_pp, pp_ptr[q + 1] - pp_ptr[q])
         cap_pc = max(cap_pc, pc_ptr[q + 1] - pc_ptr[q])
+    act = _active_groups(lo, hi, depth, leafmask)
+    nact = act.shape[0]
     for t in prange(nthreads):
         sx = np.empty(cap_pp * maxleaf, dtype=np.float32)
         sy = np.empty(cap_pp * maxleaf, dtype=np.float32)
         sz = np.empty(cap_pp * maxleaf, dtype=np.float32)
         sm = np.empty(cap_pp * maxleaf, dtype=np.float32)
         cb = np.empty((10, cap_pc), dtype=np.float32)
-        for g in range(t, ngroups, nthreads):
+        for ga in range(t, nact, nthreads):
+            g = act[ga]
             for q in range(g << sh, (g + 1) << sh):
                 A = first + q
-                if hi[A] == lo[A]:
+                if hi[A] == lo[A] or not leafmask[q]:
                     continue
                 a0 = pp_ptr[q]
                 c0 = pc_ptr[q]

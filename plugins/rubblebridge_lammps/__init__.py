@@ -47,6 +47,7 @@ class LammpsSmd(_LammpsSolver):
 
     name = "lammps-smd"
     engine = "smd"
+    default_priority = 10  # the default while lammps-rubble is unavailable
     Options = LammpsSmdOptions
 
     @classmethod
@@ -84,6 +85,7 @@ class LammpsRubble(_LammpsSolver):
 
     name = "lammps-rubble"
     engine = "rubble"
+    default_priority = 20  # the default solver (above lammps-smd)
     Options = LammpsRubbleOptions
 
     @classmethod
@@ -121,3 +123,12 @@ def rubblebridge_add_backends(register):
     register.add_solver(LammpsRubble)
     register.add_solver(LammpsSmd)
     register.add_solver(LammpsPeri)
+
+
+@rubblebridge.hookimpl
+def rubblebridge_add_commands(commands):
+    from . import cli
+
+    commands.add("export", cli.configure_export, cli.main_export,
+                 help="export a run as a LAMMPS data file + input script (runs without Python)")
+    commands.add("import", cli.configure_import, cli.main_import, help="turn LAMMPS dumps into a run archive")

@@ -1,5 +1,6 @@
 """CLI glue: ``rubblebridge export lammps RUN_FILE OUTDIR`` and
-``rubblebridge import lammps DUMP... --output RUN.h5`` (registered by rubblebridge.cli)."""
+``rubblebridge import lammps DUMP... --output RUN.h5`` (added through the plugin's
+``rubblebridge_add_commands`` hook)."""
 
 from __future__ import annotations
 

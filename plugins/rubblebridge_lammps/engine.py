@@ -34,6 +34,7 @@ from .materials import failure_strain
 log = logging.getLogger("rubblebridge.lammps")
 
 RESTART_STATE = "restart_state.json"
+FRACTURE_FIX = "rbbonds"
 
 
 class Session:
@@ -228,6 +229,7 @@ class Runner:
         s.cmds(script.setup_commands(setup, self.layout, o, str(data), restart_path=restart))
         if self.engine == "smd" and state is None and np.any(setup.body.energy != 0):
             self._set_initial_energy()
+        self.fracture_uncounted = self._fracture_tally() if self.engine == "peri" else None
         self.coupler = None
         if self.gravity is not None:
             self.coupler = GravityCoupler(s, self.gravity, self.engine, self.n, time_fn=self.elapsed)
@@ -349,6 +351,13 @@ class Runner:
                    "resumed_exact": not getattr(self, "resumed", False),
                    "wall_s": cnt["wall_s"], "wall_run_s": wall_run, "n_ranks": self.size,
                    "n_eroded": int(final.eroded.sum()) if final.eroded is not None else 0}
+        if self.engine == "peri":
+            if self.fracture_uncounted:
+                summary["e_fracture_uncounted"] = self.fracture_uncounted
+            elif self.series.get("e_fracture_J"):
+                summary["e_fracture_J"] = self.series["e_fracture_J"][-1]
+                summary["e_fracture_stored_J"] = self.series["e_fracture_stored_J"][-1]
+                summary["n_bonds_broken"] = int(round(self.series["n_bonds_broken"][-1]))
         if self.coupler is not None:
             summary["gravity_callback_s"] = cnt["gravity_callback_s"]
             summary["gravity_calls"] = cnt["gravity_calls"]
@@ -405,6 +414,7 @@ class Runner:
         step = s.step()
         e_grav = self._e_grav()                 # collective
         e_pair = self._peri_pair_energy() if self.engine == "peri" else 0.0   # collective
+        frac = self._fracture_row() if self.engine == "peri" else {}            # collective
         if g is None:
             return None
         b = self.setup.body
@@ -444,7 +454,7 @@ class Runner:
         row = {"time_s": t, "step": float(step), "dt_s": s.dt(), "mass_kg": float(m[present].sum()),
                "momentum_x_kg_m_s": mom[0], "momentum_y_kg_m_s": mom[1], "momentum_z_kg_m_s": mom[2],
                "e_kin_J": e_kin, "e_int_J": e_int, "e_grav_J": e_grav, "e_tot_J": e_kin + e_int + e_grav,
-               "n_eroded": float(eroded.sum())}
+               "n_eroded": float(eroded.sum()), **frac}
         # a resumed run may take again the snapshot its restart was written at: one row per step
         again = bool(self.series.get("step")) and self.series["step"][-1] == float(step)
         for k2, v in row.items():
@@ -462,13 +472,58 @@ class Runner:
         return self.coupler.energy_total()
 
     def _peri_pair_energy(self) -> float:
-        """PERI strain energy as LAMMPS tallies it (pair energy of the last thermo step)."""
+        """PERI strain energy (J) as LAMMPS tallies it (pair energy of the last thermo step).
+        PERI tallies energy densities (J/m^3) per atom: times the particle volume (uniform on
+        the lattice bodies PERI runs; the mean volume otherwise)."""
         try:
-            return self.s.thermo("evdwl")
-        except SolverError:
-            return 0.0
+            e = self.s.thermo("evdwl")
         except Exception:
             return 0.0
+        b = self.setup.body
+        return e * float(np.mean(b.mass / b.density))
+
+    def _fracture_tally(self) -> str | None:
+        """Add fix rubble/peri/bonds (the compiled plugin), which tallies the energy of each bond
+        pair peri/pmb breaks; returns None, or why the fracture energy is not counted."""
+        if self.layout.pair != "pmb":
+            return (f"pair_style peri/{self.layout.pair}: the broken-bond energy is tallied for peri/pmb only "
+                    "(a state-based energy has no per-bond share)")
+        from .build import PluginBuildError, plugin_path
+
+        try:
+            path = plugin_path()
+        except PluginBuildError as e:
+            why = f"the broken-bond energy is not counted: {e}"
+            if self.rank == 0:
+                self.log.warning("lammps-peri: %s", why)
+            return why
+        vals = {}
+        for line in self.layout.coeffs:   # "i j c delta s0 alpha"
+            f = line.split()
+            vals[(int(f[0]), int(f[1]))] = (f[2], f[3])
+        nt = self.layout.ntypes
+        args = " ".join(" ".join(vals[(i, j)]) for i in range(1, nt + 1) for j in range(i, nt + 1))
+        mobile = "rbmobile" if script.fixed_velocity_groups(self.setup) else "all"
+        self.s.cmd(f"plugin load {path}")
+        self.s.cmd(f"fix {FRACTURE_FIX} {mobile} rubble/peri/bonds {args}")
+        return None
+
+    def _fracture_row(self) -> dict[str, float]:
+        """e_fracture_J (energy the broken bonds took out of KE + PE: stored energy at the break
+        minus the kinetic energy their last force gave in the following half kick), its stored
+        part, and the broken bonds; bonds broken in the step just taken are still in PE."""
+        if self.fracture_uncounted:
+            return {}
+        lammps = _mpi.lammps_module()
+
+        def vec(k: int) -> float:
+            with fd_capture(self.s.out):
+                return float(self.s.lmp.numpy.extract_fix(FRACTURE_FIX, lammps.LMP_STYLE_GLOBAL,
+                                                          lammps.LMP_TYPE_VECTOR, nrow=k))
+
+        # e_bonds_J: the intact bonds' energy by the pair's expression (equals e_int_J without contacts)
+        return {"e_fracture_J": vec(0), "e_fracture_stored_J": vec(1), "n_bonds_broken": vec(2),
+                "e_bonds_J": vec(3)}
 
 
 def prepare_files(setup: ImpactSetup, layout: script.Layout, workdir: Path, resume: bool,

@@ -174,21 +174,22 @@ class RefreshingGravity(GravityCoupler):
         super().__call__(caller, ntimestep, nlocal, tag, x, f)
         if self.error is not None:
             return
-        acc = self.last_acc if self.rank == 0 else None
-        pot = self.last_pot if self.rank == 0 else None
-        if self.size > 1:
-            acc, pot = self.comm.bcast((acc, pot), root=0)
-        self.acc_all, self.pot_all = acc, pot
         self.t_ref = self.time_fn()
-        xr = np.zeros((self.n, 3)) if self.x_ref is None else self.x_ref
-        xr[tags - 1] = xl
-        if self.size > 1:   # every rank keeps the reference positions of all atoms
-            parts = self.comm.allgather((tags, xl))
-            for tg, xx in parts:
-                xr[tg - 1] = xx
-        self.x_ref = xr
+        self.x_ref = self.X.copy()   # positions of all atoms (by id) at this evaluation, every rank
         self.since = 0
         self.refreshes += 1
+
+    def _collect(self, tags, acc, pot) -> None:
+        """The field of every atom (by id) on every rank: atoms change ranks while it is held."""
+        buf = np.zeros((self.n, 4))
+        if self.size > 1:
+            from .gravity import allgather_by_id  # noqa: PLC0415
+
+            allgather_by_id(self.comm, tags, np.column_stack([acc, pot]), buf)
+        else:
+            buf[tags - 1, :3], buf[tags - 1, 3] = acc, pot
+        self.acc_all, self.pot_all = buf[:, :3], buf[:, 3]
+        self.last_acc, self.last_pot = self.acc_all, self.pot_all
 
     def _ramp_ratio(self) -> float:
         """The held field was evaluated with the ramp factor at t_ref; scale it to now."""
@@ -341,6 +342,10 @@ class RubbleRunner:
                    "n_gradient_fallback_max": int(max(self.fallback_max, self.vec(VEC_FALLBACK))),
                    "e_ext_J": self.vec(VEC_EEXT)}
         if self.coupler is not None:
+            g = self.coupler   # per-rank gravity seconds of this run part (since the start or the resume)
+            per_rank = [g.backend_seconds] if self.size == 1 else _mpi.comm().allgather(g.backend_seconds)
+            summary.update(gravity_backend_s_rank_max=float(max(per_rank)),
+                           gravity_backend_s_rank_min=float(min(per_rank)), gravity_threads_per_rank=g.threads_used())
             summary.update(gravity_callback_s=cnt["gravity_callback_s"], gravity_calls=cnt["gravity_calls"],
                            gravity_refreshes=cnt["gravity_refreshes"], gravity_backend_s=cnt["gravity_backend_s"],
                            gravity_share_of_run=cnt["gravity_in_run_s"] / wall_run if wall_run > 0 else 0.0)

@@ -75,6 +75,7 @@ class LatticeFiller(FillerBackend):
 
     name = "lattice"
     requires = ("numba", "scipy")
+    default_priority = 10
     Options = LatticeOptions
 
     def __init__(self, options: LatticeOptions | None = None, *,

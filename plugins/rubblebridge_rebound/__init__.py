@@ -118,6 +118,7 @@ class ReboundAggregator(AggregatorBackend):
 
     name = "rebound"
     requires = ("rebound", "numba")
+    default_priority = 10
     Options = ReboundOptions
 
     def aggregate(self, pebbles, ctx):

@@ -112,6 +112,7 @@ class ReboundReaccumulator(ReaccumulatorBackend):
 
     name = "rebound"
     requires = ("rebound", "numba", "llvmlite")
+    default_priority = 10
     Options = ReboundReaccumulatorOptions
 
     def reaccumulate(self, handoff, ctx):

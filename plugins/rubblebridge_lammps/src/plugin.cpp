@@ -2,6 +2,7 @@
  * RB_LAMMPS_VERSION is the version string of the LAMMPS library the plugin is built for
  * (the record must match it); the build passes it on the compile line. */
 
+#include "fix_rubble_peri_bonds.h"
 #include "fix_rubble_sph.h"
 #include "pair_rubble_sph.h"
 
@@ -35,6 +36,11 @@ static Fix *fix_creator(LAMMPS *lmp, int argc, char **argv)
   return new FixRubbleSPH(lmp, argc, argv);
 }
 
+static Fix *peri_bonds_creator(LAMMPS *lmp, int argc, char **argv)
+{
+  return new FixRubblePeriBonds(lmp, argc, argv);
+}
+
 extern "C" void lammpsplugin_init(void *lmp, void *handle, void *regfunc)
 {
   auto reg = (lammpsplugin_regfunc) regfunc;
@@ -51,5 +57,9 @@ extern "C" void lammpsplugin_init(void *lmp, void *handle, void *regfunc)
   p.name = "rubble/sph";
   p.info = "rubblebridge SPH solid: state, leapfrog integration, erosion, Courant step";
   p.creator.v2 = (lammpsplugin_factory2 *) &fix_creator;
+  (*reg)(&p, lmp);
+  p.name = "rubble/peri/bonds";
+  p.info = "rubblebridge: energy of the bonds pair peri/pmb breaks (stored energy and last half-kick work)";
+  p.creator.v2 = (lammpsplugin_factory2 *) &peri_bonds_creator;
   (*reg)(&p, lmp);
 }
