@@ -146,10 +146,13 @@ def _configure(sim, opts, dt: float, soft: float, resolver):
     return force
 
 
-def _build(opts, dt, soft, box, x, v, m, r, t, resolver):
+def _build(opts, dt, soft, box, x, v, m, r, t, resolver, rand_seed):
+    """A fresh simulation; ``rand_seed``: REBOUND's seed (it shuffles the collisions it finds
+    each step; left unset it comes from the clock, and two runs differ)."""
     import rebound
 
     sim = rebound.Simulation()
+    sim.rand_seed = int(rand_seed)
     sim.root_size = box
     sim.N_root_x = sim.N_root_y = sim.N_root_z = 1
     force = _configure(sim, opts, dt, soft, resolver)
@@ -306,7 +309,8 @@ def run_reaccumulation(ho, opts, ctx):
         if ov_after > opts.overlap_tolerance * r_min:
             log.warning("hand-off push-apart stopped after %d sweeps at overlap %.3g r_min", sweeps, ov_after / r_min)
         st.x = x_new
-        sim, force = _build(opts, 1.0, soft, box, st.x, st.v, st.m, st.r, 0.0, resolver)
+        sim, force = _build(opts, 1.0, soft, box, st.x, st.v, st.m, st.r, 0.0, resolver,
+                            ctx.rng(9).integers(1, 2**31 - 1))
     ckpt_dt = opts.checkpoint_interval * t_ff
     next_ckpt = (math.floor(sim.t / ckpt_dt + 1e-9) + 1) * ckpt_dt
 
@@ -427,7 +431,8 @@ def run_reaccumulation(ho, opts, ctx):
             if remove.any():
                 keep = ~remove
                 if remove.sum() > 0.1 * ids.size:  # many leave (the first segments): rebuild
-                    sim, force = _build(opts, 1.0, soft, box, x[keep], v[keep], m[keep], r[keep], t, resolver)
+                    sim, force = _build(opts, 1.0, soft, box, x[keep], v[keep], m[keep], r[keep], t, resolver,
+                                        sim.rand_seed)
                 else:
                     for i in np.flatnonzero(remove)[::-1]:
                         sim.remove(int(i))
