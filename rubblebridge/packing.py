@@ -147,6 +147,30 @@ def contact_pairs(x: np.ndarray, r: np.ndarray, gap: float) -> np.ndarray:
     return pairs
 
 
+def holding_sphere(points: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """For each point (M,3) m, the index of the sphere (centres (K,3) m, radii (K,) m) with the
+    smallest |x - X_i| / R_i <= 1 (ties: the lower index), or -1 where no sphere holds it:
+    which pebble a filler's lattice site belongs to."""
+    x = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(radii, dtype=np.float64).reshape(-1)
+    out = np.full(x.shape[0], -1, dtype=np.int64)
+    if x.shape[0] == 0 or c.shape[0] == 0:
+        return out
+    hits = cKDTree(x).query_ball_point(c, r)
+    sph = np.repeat(np.arange(c.shape[0]), [len(h) for h in hits])
+    if sph.size == 0:
+        return out
+    pts = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+    q = np.linalg.norm(x[pts] - c[sph], axis=1) / r[sph]
+    order = np.lexsort((sph, q))
+    first = np.unique(pts[order], return_index=True)[1]
+    best = order[first]
+    best = best[q[best] <= 1.0]
+    out[pts[best]] = sph[best]
+    return out
+
+
 def coordination_numbers(n: int, pairs: np.ndarray) -> np.ndarray:
     """Contacts per pebble (n,) from a contact-pair list."""
     if pairs.size == 0:
