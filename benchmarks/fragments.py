@@ -12,7 +12,15 @@ the occupancy grid, the exact answer for the unjittered lattice at any link
 length in [1, sqrt 2) dx (a grid method a particle code cannot use in general).
 The fragment sizes must agree there; the ratio ours / peer is printed.
 
-    python benchmarks/fragments.py [--n-side 100]
+Bridging bonds (:func:`initial_bonds`), on a porous body: the same lattice with
+a random vacancy fraction ``--vacancy`` (0.42 leaves ~0.5 % of the sites with
+no face neighbour, as the rubble fill's porous rims do), the same damage, jitter
+0.03 dx. Timed against the contacts-only linking in the same run: standalone
+(bonds + labelling vs labelling) and as :func:`analyse` spends it (before: the
+final labelling plus one of the t = 0 body for n_fragments_initial; now: the
+bonds, which give n_fragments_initial, plus the final labelling).
+
+    python benchmarks/fragments.py [--n-side 100] [--vacancy 0.42]
 """
 
 from __future__ import annotations
@@ -24,7 +32,7 @@ import time
 import numpy as np
 from scipy import ndimage
 
-from rubblebridge.analysis.fragments import find_fragments, fragment_table
+from rubblebridge.analysis.fragments import find_fragments, fragment_table, initial_bonds
 
 
 def body(n_side: int, jitter: float, rng: np.random.Generator):
@@ -51,6 +59,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n-side", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--vacancy", type=float, default=0.42)
     a = ap.parse_args()
     n_side = a.n_side
     rng = np.random.default_rng(0)
@@ -86,6 +95,25 @@ def main() -> None:
         print(f"ours, jitter 0.03 dx, {f:.1f} dx  : {t:.3f} s, {tab.n} fragments, "
               f"M_lr/M_intact = {tab.mass_kg[0] / ok.sum():.4f}, ratio ours/peer = {t / t_peer:.1f}")
     print(f"target: <= 3 s for 1e6 particles -> worst {worst:.2f} s: {'PASS' if worst <= 3.0 else 'FAIL'}")
+    bridging_bonds(x0, xj, ok, m, a.vacancy, a.repeat)
+
+
+def bridging_bonds(x0: np.ndarray, xj: np.ndarray, ok: np.ndarray, m: np.ndarray, vacancy: float,
+                   repeat: int) -> None:
+    """Contacts only vs contacts + bridging bonds on a porous body (module docstring)."""
+    keep = np.random.default_rng(1).random(len(x0)) >= vacancy
+    y0, y, okp, mp = x0[keep], xj[keep], ok[keep], m[keep]
+    t_old, lab_old = timed(lambda: find_fragments(y, 1.0, mp, okp, link_length_factor=1.2), repeat)
+    t_b, bonds = timed(lambda: initial_bonds(y0, 1.0, link_length_factor=1.2), repeat)
+    t_new, lab_new = timed(lambda: find_fragments(y, 1.0, mp, okp, link_length_factor=1.2, bonds=bonds), repeat)
+    print(f"porous body: {len(y0):,} particles (vacancy {vacancy}); t = 0: {bonds.n_contact_components} contact "
+          f"components -> {bonds.n_components} with {bonds.n} bridging bonds ({t_b:.3f} s)")
+    print(f"  final state, contacts only     : {t_old:.3f} s, {lab_old.max() + 1} fragments, "
+          f"M_lr/M_intact = {np.bincount(lab_old[lab_old >= 0]).max() / okp.sum():.4f}")
+    print(f"  final state, + bridging bonds  : {t_new:.3f} s, {lab_new.max() + 1} fragments, "
+          f"M_lr/M_intact = {np.bincount(lab_new[lab_new >= 0]).max() / okp.sum():.4f}")
+    print(f"  ratio new/old standalone (bonds + labelling) = {(t_b + t_new) / t_old:.2f}; as analyse spends it "
+          f"(bonds + labelling vs two labellings) = {(t_b + t_new) / (2 * t_old):.2f}")
 
 
 if __name__ == "__main__":

@@ -1,15 +1,18 @@
 """Fragment linking is robust on both lattices and under the strain of intact material (MODEL.md §10).
 
 Bodies come from the real ``lattice`` filler on a small embedded simulant (overlapping pebbles in a
-10 m sphere, dx = 0.7 m). The link length is 1.2 x the measured lattice spacing: between the first
-neighbour shell (dx, cubic and hcp) and the second (sqrt 2 dx). Perturbations: a random jitter of
-1e-6 dx and a uniform stretch of 1e-3 (elastic strains of intact rock are ~1e-3).
+10 m sphere, dx = 0.7 m; rubble = the default porosity profile at bulk porosity 0.3). Links: contacts
+within 1.2 x the measured lattice spacing (between the first neighbour shell at dx and the second at
+sqrt 2 dx, cubic and hcp) plus the initial body's bridging bonds (the minimum spanning forest of its
+contact components within sqrt 3 dx), each held until stretched by the same factor. Perturbations: a
+random jitter of 1e-6 dx and a uniform stretch of 1e-3 (elastic strains of intact rock are ~1e-3).
 
-A porous body (rubble, monolith-random) is not one connected lattice: a few sites lose every
-first-shell neighbour to the random vacancies and touch the body only along an edge (sqrt 2 dx) or
-a corner. Those *orphans* are a property of the fill, present at every link length below sqrt 2 dx
-(the old 1.0 h included); the checks below are that the perturbations change nothing, that a solid
-body is exactly one fragment, and that the orphans are exactly the sites with no first-shell path.
+A porous body is not one connected lattice by contacts: a few sites lose every first-shell neighbour
+to the random vacancies and touch the body only along an edge (sqrt 2 dx) or a corner (*orphans*:
+51 fragments, 53 of 8549 sites, in the cubic rubble body here). The bridging bonds attach them; the
+checks below are that every undamaged body is one fragment, that a one-particle crack through any
+lattice plane still splits a body (the bonds are a forest over the initial components, so they
+cannot re-join what a crack separates), and that each check fails with the rule broken on purpose.
 """
 
 from __future__ import annotations
@@ -21,13 +24,16 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from rubblebridge.analysis import AnalysisOptions, analyse
-from rubblebridge.analysis.fragments import DEFAULT_LINK_FACTOR, find_fragments, lattice_geometry
+from rubblebridge.analysis.fragments import (BOND_REACH, DEFAULT_LINK_FACTOR, InitialBonds, find_fragments,
+                                             initial_bonds, lattice_geometry)
 from rubblebridge.backends import StageContext
+from rubblebridge.errors import InputError
 from rubblebridge.excise import GRAZING, INSIDE, Excised
 from rubblebridge.model import OLIVINE, Snapshot
 from rubblebridge.shapes import Shape
 
 R, DX = 10.0, 0.7
+KINDS = ("rubble", "monolith-random", "monolith-solid")
 
 
 def simulant(seed: int = 0, n: int = 120) -> Excised:
@@ -52,7 +58,7 @@ def bodies(tmp_path_factory):
     ex = simulant()
     out = {}
     for lattice in ("cubic", "hcp"):
-        for kind in ("rubble", "monolith-random", "monolith-solid"):
+        for kind in KINDS:
             opts = LatticeOptions(dx=DX, lattice=lattice, body=kind, bulk_porosity=0.30)
             ctx = StageContext(workdir=tmp_path_factory.mktemp("fill"), seed=5, progress=False)
             out[lattice, kind] = LatticeFiller(opts).fill(ex, OLIVINE, ctx)
@@ -78,31 +84,155 @@ def perturbed(x: np.ndarray, how: str, dx: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("lattice", ["cubic", "hcp"])
-@pytest.mark.parametrize("kind", ["rubble", "monolith-random", "monolith-solid"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_undamaged_body_is_one_fragment_under_jitter_and_stretch(bodies, lattice, kind):
     body = bodies[lattice, kind]
     geo = lattice_geometry(body.position, body.spacing)
     assert geo.spacing_m == pytest.approx(DX, rel=1e-9) and geo.lattice == lattice
-    exact = find_fragments(body.position, geo.spacing_m, body.mass)
-    truth = first_shell_components(body.position, DX)
-    assert same_partition(exact, truth)  # 1.2 dx links exactly the first shell of the exact lattice
-    n_orphan = int((exact > 0).sum())
+    # contacts alone: exactly the first-shell components of the exact lattice (orphans included)
+    contacts = find_fragments(body.position, geo.spacing_m, body.mass)
+    assert same_partition(contacts, first_shell_components(body.position, DX))
+    n_contact = int(contacts.max()) + 1
+    bonds = initial_bonds(body.position, geo.spacing_m)
+    assert bonds.n_contact_components == n_contact and bonds.n_components == 1
+    assert bonds.n == n_contact - 1  # a spanning forest: one bond per orphan component
+    assert np.all(bonds.length_m <= BOND_REACH * DX * (1 + 1e-9))
     if kind == "monolith-solid":
-        assert exact.max() == 0  # one fragment
-    else:  # orphans of the random vacancies: < 1 % of the sites (measured 0.6 % cubic, <= 0.02 % hcp)
-        assert n_orphan < 0.01 * body.n
+        assert n_contact == 1
+    elif (lattice, kind) == ("cubic", "rubble"):  # the case of the issue (51 by contacts, measured)
+        assert n_contact == 51
     for how in ("jitter", "stretch"):
-        lab = find_fragments(perturbed(body.position, how, DX), geo.spacing_m, body.mass)
-        assert same_partition(lab, exact), how
-        assert int(lab.max()) + 1 == int(exact.max()) + 1
+        x = perturbed(body.position, how, DX)
+        for f in (0.9 * DEFAULT_LINK_FACTOR, DEFAULT_LINK_FACTOR, 1.1 * DEFAULT_LINK_FACTOR):
+            b = initial_bonds(body.position, geo.spacing_m, link_length_factor=f)
+            assert find_fragments(x, geo.spacing_m, body.mass, link_length_factor=f, bonds=b).max() == 0, (how, f)
+        # broken on purpose (contacts only): the orphans are fragments again
+        assert find_fragments(x, geo.spacing_m, body.mass).max() + 1 == n_contact
     # through analyse: the default factor, reported with the length used and the lattice it found
     snap = Snapshot(step=1, time=1.0, position=perturbed(body.position, "stretch", DX), velocity=body.velocity,
                     density=body.density, energy=body.energy, damage=body.damage)
     s = analyse(body, snap, AnalysisOptions(gravity_backend="none", figures=False)).summary
     assert s["link_length_factor"] == DEFAULT_LINK_FACTOR == 1.2
     assert s["link_length_m"] == pytest.approx(1.2 * DX) and s["lattice"] == lattice
-    assert s["n_fragments"] == s["n_fragments_initial"] == int(exact.max()) + 1
-    assert s["m_lr_fraction"] > 0.99
+    assert s["n_fragments"] == s["n_fragments_initial"] == 1
+    assert s["n_fragments_initial_contacts"] == n_contact and s["n_bridging_bonds"] == n_contact - 1
+    assert s["m_lr_fraction"] == pytest.approx(1.0, rel=1e-12)
+
+
+#: crack planes: unit normal and layer spacing (in dx) of the lattice planes
+PLANES = {"cubic": {"{100}": ((1.0, 0.0, 0.0), 1.0), "{110}": ((2**-0.5, 2**-0.5, 0.0), 2**-0.5)},
+          "hcp": {"basal": ((0.0, 0.0, 1.0), (2.0 / 3.0) ** 0.5)}}
+
+
+def crack_outcomes(body, normal, layer_dx, bonds_of, *, factor=DEFAULT_LINK_FACTOR, modes=("removed", "opened")):
+    """For every lattice plane (3 layers or more from the surface), a crack one particle wide: the
+    plane removed (fully damaged in place) or the half beyond it moved 1 dx along the normal (open,
+    all particles intact). Yields (plane, mode, split, n_across): split when the fragments holding
+    most of each side differ; n_across: particles in the other side's fragment."""
+    x0 = body.position
+    nrm = np.asarray(normal)
+    u = x0 @ nrm / (layer_dx * DX)
+    layer = np.round(u - u.min()).astype(int)
+    bonds = bonds_of(x0)
+    for c in range(3, int(layer.max()) - 2):
+        for mode in modes:
+            if mode == "removed":
+                x, mask, side = x0, layer != c, np.sign(layer - c)
+            else:
+                x, mask, side = x0 + (layer >= c)[:, None] * nrm * DX, np.ones(len(x0), bool), np.where(
+                    layer >= c, 1, -1)
+            lab = find_fragments(x, DX, body.mass, mask, link_length_factor=factor, bonds=bonds)
+            ok = lab >= 0
+            fa = np.bincount(lab[ok & (side < 0)]).argmax()
+            fb = np.bincount(lab[ok & (side > 0)]).argmax()
+            across = int((ok & (side < 0) & (lab == fb)).sum() + (ok & (side > 0) & (lab == fa)).sum())
+            yield c, mode, fa != fb, across
+
+
+def all_initial_pairs(x0: np.ndarray) -> InitialBonds:
+    """Broken on purpose: bonds to every initial neighbour within f max(d_i, d_j) (d: initial
+    nearest-neighbour distance), i.e. a per-particle Lagrangian link length, not a forest."""
+    d = cKDTree(x0).query(x0, k=2)[0][:, 1]
+    p = cKDTree(x0).query_pairs(1.2 * d.max() * (1 + 1e-9), output_type="ndarray")
+    r = np.linalg.norm(x0[p[:, 0]] - x0[p[:, 1]], axis=1)
+    k = r <= 1.2 * np.maximum(d[p[:, 0]], d[p[:, 1]]) * (1 + 1e-9)
+    return InitialBonds(p[k], r[k], DX, 1.2, float(r[k].max()), 0, 0)
+
+
+@pytest.mark.parametrize("lattice,kind", [("cubic", "rubble"), ("hcp", "rubble"), ("cubic", "monolith-solid")])
+def test_one_particle_crack_splits_the_body_on_every_lattice_plane(bodies, lattice, kind):
+    """Every plane of each orientation (cubic {100}, {110}; hcp basal, across which the layers are
+    1.63 dx apart), removed or opened by 1 dx, splits the body into two fragments. Only an orphan
+    whose one bond crosses the crack goes with the far side (at most 2 particles, measured). A
+    per-particle link length f max(d_i, d_j) re-joins the sides at orphans (measured: 17 of 35 {110}
+    planes in cubic rubble, 2 of 29 basal planes in hcp rubble), and contacts at 1.5 dx at every
+    {110} plane: both fail this check."""
+    body = bodies[lattice, kind]
+    for name, (nrm, sp) in PLANES[lattice].items():
+        res = list(crack_outcomes(body, nrm, sp, lambda x0: initial_bonds(x0, DX)))
+        assert len(res) >= 2 * 20
+        assert all(split for _, _, split, _ in res), (name, [r for r in res if not r[2]])
+        assert max(a for *_, a in res) <= 2, name
+        if kind == "rubble":  # the per-particle rule bridges at orphans
+            broken = list(crack_outcomes(body, nrm, sp, all_initial_pairs, modes=("removed",)))
+            assert any(not split for *_, split, _ in broken) == (name != "{100}"), name
+        if name == "{110}":  # contacts reaching past the second shell bridge every {110} crack
+            wide = list(crack_outcomes(body, nrm, sp, lambda x0: None, factor=1.5, modes=("removed",)))
+            assert not any(split for *_, split, _ in wide)
+
+
+def edge_orphan():
+    """A 5^3 cubic block (dx = 1) and one site touching it only along an edge, at (5, 5, 2): its
+    face neighbours (4, 5, 2), (5, 4, 2) are vacancies, its bond to (4, 4, 2) is sqrt 2 long."""
+    g = np.arange(5.0)
+    blk = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    return np.concatenate([blk, [[5.0, 5.0, 2.0]]])
+
+
+def test_bridging_bond_breaks_at_the_same_stretch_as_a_contact():
+    """The orphan's sqrt 2 bond holds up to a stretch of f (1.2, and 1.32 at +10 %) and breaks
+    beyond it, as a first-shell contact (length 1) breaks beyond f."""
+    x0 = edge_orphan()
+    for f in (1.2, 1.32):
+        b = initial_bonds(x0, 1.0, link_length_factor=f)
+        assert b.n == 1 and b.length_m[0] == pytest.approx(2**0.5) and b.n_contact_components == 2
+        axis = (x0[-1] - [4.0, 4.0, 2.0]) / 2**0.5
+        for stretch, k in ((f * (1 - 1e-6), 1), (f * (1 + 1e-6), 2)):
+            x = x0.copy()
+            x[-1] = [4.0, 4.0, 2.0] + axis * 2**0.5 * stretch
+            assert find_fragments(x, 1.0, 1.0, link_length_factor=f, bonds=b).max() + 1 == k, (f, stretch)
+        # the bond needs both ends intact: the anchor fully damaged frees the orphan
+        mask = np.ones(len(x0), bool)
+        mask[np.flatnonzero(np.all(x0 == [4.0, 4.0, 2.0], axis=1))] = False
+        assert find_fragments(x0, 1.0, 1.0, mask, link_length_factor=f, bonds=b).max() + 1 == 2
+
+
+def test_bonds_stay_within_one_body_and_within_the_reach():
+    """No bond joins two groups (target / projectile) however close, nor pieces farther apart than
+    sqrt 3 dx (a corner contact); the bonds are the same on a second call (deterministic)."""
+    x0 = edge_orphan()
+    grp = np.zeros(len(x0), np.int8)
+    grp[-1] = 1  # the edge site is another body
+    assert initial_bonds(x0, 1.0, group=grp).n == 0
+    far = np.concatenate([x0[:-1], [[4.0 + 1.01, 4.0 + 1.01, 4.0 + 1.01]]])  # corner, just beyond sqrt 3
+    assert initial_bonds(far, 1.0).n == 0
+    near = np.concatenate([x0[:-1], [[5.0, 5.0, 5.0]]])  # corner neighbour of (4, 4, 4), sqrt 3
+    b1, b2 = initial_bonds(near, 1.0), initial_bonds(near, 1.0)
+    assert b1.n == 1 and b1.length_m[0] == pytest.approx(3**0.5)
+    assert np.array_equal(b1.pairs, b2.pairs) and np.array_equal(b1.length_m, b2.length_m)
+
+
+def test_bad_input_names_the_key():
+    x0 = edge_orphan()
+    with pytest.raises(InputError, match="spacing = 0"):
+        initial_bonds(x0, 0.0)
+    with pytest.raises(InputError, match="reach = 1.1"):
+        initial_bonds(x0, 1.0, reach=1.1)
+    with pytest.raises(InputError, match="link_length_factor = -1"):
+        initial_bonds(x0, 1.0, link_length_factor=-1.0)
+    b = initial_bonds(x0, 1.0)
+    with pytest.raises(InputError, match="same body"):
+        find_fragments(x0[:10], 1.0, 1.0, bonds=b)
 
 
 @pytest.mark.parametrize("lattice", ["cubic", "hcp"])
