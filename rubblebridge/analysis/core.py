@@ -7,7 +7,9 @@ in the same particle order. Target mass = mass with body_id 0 at t0.
 Fragments link particles closer than ``link_length_factor`` x the lattice
 spacing (the median nearest-neighbour distance of the initial body: dx for
 cubic and hcp alike; default factor 1.2, between the first neighbour shell at
-dx and the second at sqrt(2) dx, see :mod:`.fragments`), independent of h.
+dx and the second at sqrt(2) dx, see :mod:`.fragments`), independent of h,
+plus the initial body's bridging bonds (sites a porous fill left with only edge
+or corner contacts), each held until stretched by the same factor.
 Bound/unbound is decided per fragment (:func:`.escape.bind_fragments`):
 fragments and fully damaged free particles (each a one-particle fragment) are
 bound to the largest remnant when slower than the mutual escape speed; the
@@ -37,7 +39,7 @@ from .displacement import Bands, displacement, find_bands
 from .distribution import SlopeFit, cumulative, fit_slope
 from .escape import bind_fragments, classify, gravity_backend, specific_binding_energy_J_per_kg
 from .fragments import (DAMAGE_PROXIES, DEFAULT_LINK_FACTOR, SECOND_SHELL, FragmentTable, eligible_mask,
-                        find_fragments, fragment_table, lattice_geometry)
+                        find_fragments, fragment_table, initial_bonds, lattice_geometry)
 
 log = logging.getLogger("rubblebridge.analysis")
 
@@ -177,12 +179,13 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
                      f"{initial.spacing:.4g} m; links use the measured one")
     mask = eligible_mask(final.damage, eroded, n, damage_proxy=opts.damage_proxy,
                          damage_threshold=opts.damage_threshold)
-    fid = find_fragments(final.position, dx, m, mask, link_length_factor=f_link)
+    # bridging bonds of the undamaged t = 0 body (edge / corner contacts of a porous fill), per body
+    mask0 = eligible_mask(None, (initial.flags & FLAG_ERODED) != 0, n)
+    bonds = initial_bonds(initial.position, dx, mask0, initial.body_id, link_length_factor=f_link)
+    fid = find_fragments(final.position, dx, m, mask, link_length_factor=f_link, bonds=bonds)
     table = fragment_table(fid, final.position, final.velocity, m, initial.pebble_id, initial.body_id,
                            final.damage)
-    # the same definition on the undamaged t = 0 body: fragments that are artefacts of the fill
-    mask0 = eligible_mask(None, (initial.flags & FLAG_ERODED) != 0, n)
-    n_frag0 = int(find_fragments(initial.position, dx, m, mask0, link_length_factor=f_link).max()) + 1
+    n_frag0 = bonds.n_components  # the same definition on the undamaged t = 0 body
     m_lr = float(table.mass_kg[0]) if table.n else 0.0
     dm = float(np.median(m))
     if opts.fit_mass_range_kg is not None:
@@ -268,6 +271,8 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
         "second_largest_fraction": float(table.mass_kg[1]) / m_target if table.n > 1 else 0.0,
         "n_fragments": table.n,
         "n_fragments_initial": n_frag0,
+        "n_fragments_initial_contacts": bonds.n_contact_components,
+        "n_bridging_bonds": bonds.n,
         "n_fragments_resolved": int((table.n_particles[1:] >= opts.fit_min_particles).sum()) + int(table.n > 0),
         "n_fragments_below_fit": n_below,
         "fragment_fit_min_particles": int(opts.fit_min_particles),
