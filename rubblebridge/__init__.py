@@ -23,7 +23,7 @@ from .hookspecs import hookimpl, hookspec
 # to its parent's attribute only on first import, so the public function wins.
 from . import backends as _backends_module  # noqa: F401,E402
 
-__version__ = "0.1.0"
+from .version import __version__  # noqa: E402
 
 __all__ = ["backend", "backends", "hookimpl", "hookspec", "Run", "RubbleBridgeError", "InputError",
            "BackendNotFound", "BackendUnavailable", "PluginError", "SolverError", "ArchiveError",

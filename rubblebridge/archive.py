@@ -169,7 +169,7 @@ class Archive(TrajectoryMixin):
 
     @staticmethod
     def _init_file(f: h5py.File) -> None:
-        from . import __version__
+        from .version import __version__
 
         f.attrs["format"] = FORMAT
         f.attrs["rubblebridge_version"] = __version__

@@ -107,7 +107,10 @@ def _cmd_validate(args) -> int:
     from . import runfile
 
     cfg = runfile.load(args.file, _overrides(args), static=False)
-    runfile.check(cfg, campaign=True)
+    runfile.check(cfg)
+    from .analysis.campaign import check_campaign
+
+    check_campaign(cfg)
     if not cfg.stages:
         stage, why = next(iter(cfg.missing.items()))
         raise InputError(f"stage {stage}: {why}; this run file can run no stage")

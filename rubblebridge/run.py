@@ -36,18 +36,26 @@ from .mpi import mpi_comm  # also imported from here by the CLI and verify
 
 log = logging.getLogger("rubblebridge.run")
 STAGES = runfile.STAGES
-_PACKAGES = ("numpy", "scipy", "numba", "rebound", "lammps", "trimesh", "h5py", "MDAnalysis", "pluggy",
-             "mpi4py", "matplotlib")
+#: the host's own dependencies recorded in the provenance (each backend adds its ``requires``)
+_PACKAGES = ("numpy", "scipy", "numba", "trimesh", "h5py", "MDAnalysis", "pluggy", "mpi4py", "matplotlib")
 
 
-def _versions() -> dict[str, str]:
+def _versions(backends: tuple[type, ...] = ()) -> dict[str, str]:
+    """Versions of python, the host's packages and the distributions providing the modules the
+    run's ``backends`` (classes) require."""
     out = {"python": platform.python_version()}
-    for p in _PACKAGES:
+    names = list(_PACKAGES)
+    if any(getattr(b, "requires", ()) for b in backends):
+        dists = metadata.packages_distributions()
+        for b in backends:
+            for mod in getattr(b, "requires", ()):
+                names += dists.get(mod.split(".")[0], [mod.split(".")[0]])
+    for p in dict.fromkeys(names):
         try:
             out[p] = metadata.version(p)
         except metadata.PackageNotFoundError:
             pass
-    from . import __version__
+    from .version import __version__
 
     out["rubblebridge"] = __version__
     return out
@@ -289,7 +297,16 @@ class Run:
         self.archive.write_provenance(run_file=self.config.text, overrides=overrides, seed=self.config.seed,
                                       name=self.config.name,
                                       run_file_path=str(self.config.path or ""),
-                                      package_versions=_versions(), git_revision=_git_revision(Path(__file__).parent))
+                                      package_versions=_versions(self._backend_classes()),
+                                      git_revision=_git_revision(Path(__file__).parent))
+
+    def _backend_classes(self) -> tuple[type, ...]:
+        """The classes of the backends the run file names (None: gravity "none", stage off)."""
+        from .plugins import get_registry
+
+        reg = get_registry()
+        return tuple(reg.get(runfile.BACKEND_SECTIONS[s], n) for s, n in self.config.backends.items()
+                     if n is not None and n in reg.names(runfile.BACKEND_SECTIONS[s]))
 
     def _hook(self, stage: str, summary: Mapping[str, Any]) -> None:
         from .plugins import get_registry

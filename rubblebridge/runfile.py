@@ -590,10 +590,11 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, parsed
 
 
-def check(cfg: RunConfig, *, campaign: bool = False) -> tuple[str, ...]:
+def check(cfg: RunConfig) -> tuple[str, ...]:
     """What a run would refuse before computing anything, beyond :func:`parse`: the shape
-    (the mesh file is read, edits applied) with its particle count, the archive path, the
-    analysis gravity backend and (``campaign``) the ``[campaign]`` table. Returns cfg.stages."""
+    (the mesh file is read, edits applied) with its particle count, the archive path and the
+    analysis gravity backend (the ``[campaign]`` table: :func:`rubblebridge.analysis.campaign.check_campaign`).
+    Returns cfg.stages."""
     opts = cfg.options
     check_archive_path(opts["output"].path or cfg.archive_path(), "output.path" if opts["output"].path else "name")
     if "analysis" in opts:
@@ -613,11 +614,6 @@ def check(cfg: RunConfig, *, campaign: bool = False) -> tuple[str, ...]:
         _check_sizes(opts, cfg.material, shape_volume=volume)
     _check_backends(cfg)
     _check_disk(cfg, volume)
-    if campaign and "campaign" in cfg.tables:
-        from .analysis.campaign import Campaign
-
-        data = {**cfg.tables, "seed": cfg.seed, "name": cfg.name}
-        Campaign.from_dict(data, base_dir=cfg.base_dir, default_name=cfg.name)
     return cfg.stages
 
 

@@ -281,12 +281,13 @@ def test_check_loads_the_shape_and_checks_paths(tmp_path, monkeypatch):
                                          r"backend or 'none'; installed: .*kdtree"):
         runfile.check(parse(_with(analysis__gravity_backend="bogus")))
     runfile.check(parse(_with(analysis__gravity_backend="none")))
+    from rubblebridge.analysis.campaign import check_campaign
+
     with pytest.raises(InputError, match=r"^campaign\.processes = 0: must be >= 1"):
-        runfile.check(parse(_with(campaign={"vary": "impact.speed", "values": [1e3, 2e3], "processes": 0})),
-                      campaign=True)
+        check_campaign(parse(_with(campaign={"vary": "impact.speed", "values": [1e3, 2e3], "processes": 0})))
     with pytest.raises(InputError, match=r"^campaign member impact\.speed = 400000000\.0: "
                                          r"impact\.speed = 400000000\.0: .*speed of light"):
-        runfile.check(parse(_with(campaign={"vary": "impact.speed", "values": [1e3, 4e8]})), campaign=True)
+        check_campaign(parse(_with(campaign={"vary": "impact.speed", "values": [1e3, 4e8]})))
 
 
 @pytest.mark.parametrize("text, key, value", [

@@ -15,6 +15,8 @@ MAX_LINES = 450
 
 #: (module, string) pairs that equal a default backend name by coincidence, with the reason
 ALLOWED = {
+    ("rubblebridge.analysis.core", "lattice"): "the analysis summary key 'lattice' (cubic / hcp, measured "
+                                               "from the initial body), not the filler",
 }
 
 

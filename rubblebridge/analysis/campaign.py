@@ -177,6 +177,15 @@ class Campaign:
         return "reaccumulate" if self.reaccumulates() else "analysis"
 
 
+def check_campaign(cfg) -> None:
+    """The ``[campaign]`` table of a parsed run file (a :class:`rubblebridge.runfile.RunConfig`), as
+    ``rubblebridge validate`` checks it: its options and every member's run file (InputError naming
+    the member); nothing when the run file has no such table."""
+    if "campaign" in cfg.tables:
+        Campaign.from_dict({**cfg.tables, "seed": cfg.seed, "name": cfg.name}, base_dir=cfg.base_dir,
+                           default_name=cfg.name)
+
+
 def _member_data(data: Mapping[str, Any], vary: str, value: float, name: str) -> dict:
     from .. import runfile
 
