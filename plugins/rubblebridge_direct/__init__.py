@@ -25,6 +25,7 @@ class DirectGravity(GravityBackend):
 
     name = "direct"
     requires = ("numba",)
+    exact = True  # the same sum as rubblebridge.physics.gravity.direct_sum, bit for bit
     Options = DirectOptions
 
     def compute(self, positions, masses):

@@ -52,6 +52,8 @@ class ReferenceSolver(SolverBackend):
     name = "reference"
     requires = ("scipy",)
     Options = ReferenceOptions
+    #: the host's material model in plain numpy: the engine the others are verified against
+    reference_engine = True
 
     def run(self, setup, gravity, ctx):
         from ._solver import ReferenceRun

@@ -172,24 +172,50 @@ class Problem(abc.ABC):
         return Record.compare(self.name, quantity, value, expected, tolerance, scale, note)
 
 
-#: problem name -> class (filled by :func:`register`; see ``rubblebridge.verify.problems``)
+#: problem name -> class, in suite order (filled by :func:`register`: the built-in problems
+#: by :mod:`rubblebridge.verify.catalogue`, which the package imports, so they are here
+#: whenever this module is; this module imports no problem module)
 PROBLEMS: dict[str, type[Problem]] = {}
 
 
 def register(cls: type[Problem]) -> type[Problem]:
-    """Class decorator adding a problem to :data:`PROBLEMS`."""
+    """Add a problem class to :data:`PROBLEMS` (usable as a class decorator)."""
     PROBLEMS[cls.name] = cls
     return cls
 
 
-def _load_problems() -> None:
-    from . import porous, problems, strength  # noqa: F401  (register the built-in problems)
+def reference_engines() -> list[str]:
+    """Names of the registered solver backends that declare themselves the reference
+    (class attribute ``reference_engine = True``, see
+    :class:`~rubblebridge.backends.SolverBackend`), available ones first, then by name."""
+    from ..plugins import get_registry
+
+    infos = [i for i in get_registry().infos("solver") if getattr(i.cls, "reference_engine", False)]
+    return [i.name for i in sorted(infos, key=lambda i: (not i.available, i.name))]
+
+
+def reference_engine() -> str:
+    """The reference engine: the solver that ``rubblebridge verify`` runs by default and that
+    ``crossval`` compares the others with (the first of :func:`reference_engines`)."""
+    from ..errors import InputError
+
+    names = reference_engines()
+    if not names:
+        from ..plugins import get_registry
+
+        raise InputError("verify --engine: not given, and no solver backend declares reference_engine = True; "
+                         f"name one of the solvers: {', '.join(get_registry().names('solver')) or '(none)'}")
+    return names[0]
+
+
+def is_reference_engine(engine: str) -> bool:
+    """True when ``engine`` is a registered solver that declares ``reference_engine = True``."""
+    return engine in reference_engines()
 
 
 def get_problem(problem: "Problem | str") -> Problem:
     if isinstance(problem, Problem):
         return problem
-    _load_problems()
     from ..errors import InputError
 
     if problem not in PROBLEMS:
@@ -228,7 +254,6 @@ def run_suite(engine: str, problems: "Iterable[str] | None" = None,
     """
     from ..errors import InputError
 
-    _load_problems()
     names = list(PROBLEMS) if problems is None else list(problems)
     out: list[Record | Skipped] = []
     for name in names:

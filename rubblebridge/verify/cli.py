@@ -1,5 +1,8 @@
 """``rubblebridge verify [--engine NAME] [--json] [--problem NAME ...] [--workdir DIR]``.
 
+The default engine is the reference engine: the solver backend that declares
+``reference_engine = True`` (:func:`~rubblebridge.verify.base.reference_engine`).
+
 Prints a table of records (or a JSON list with ``--json``: a skip is
 ``{"problem", "skipped": true, "passed": null, "reason"}``); the summary line
 counts passed, failed and skipped records. Exit status 0 when no non-skipped
@@ -14,26 +17,29 @@ import sys
 import time
 from typing import Sequence
 
-from .base import PROBLEMS, Record, Skipped, _load_problems, all_passed, counts, run_suite
+from .base import PROBLEMS, Record, Skipped, all_passed, counts, is_reference_engine, reference_engine, run_suite
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    _load_problems()
-    parser.add_argument("--engine", default="reference", help="solver backend to verify (default: reference)")
+    parser.add_argument("--engine", default=None,
+                        help="solver backend to verify (default: the reference engine, the solver that "
+                             "declares reference_engine = True)")
     parser.add_argument("--json", action="store_true", help="print a JSON list of records")
     parser.add_argument("--problem", action="append", metavar="NAME", choices=list(PROBLEMS),
                         help=f"run only this problem (repeatable): {', '.join(PROBLEMS)}")
     parser.add_argument("--workdir", default=None, help="keep each problem's working files here")
 
 
-def format_table(records: Sequence[Record | Skipped], engine: str = "reference") -> str:
+def format_table(records: Sequence[Record | Skipped], engine: str | None = None) -> str:
+    """The records as a table; ``engine`` (default: the reference engine) flags skips
+    of problems the reference engine runs."""
     head = f"{'problem':<26} {'quantity':<38} {'value':>13} {'expected':>13} {'rel_error':>10} {'tol':>8}  result"
     lines = [head, "-" * len(head)]
     for r in records:
         if isinstance(r, Skipped):
             # every problem runs on the reference engine (tests/test_verify.py): a skip elsewhere
             # is physics this engine cannot express, not a pass
-            also = " (the reference engine runs this problem)" if engine != "reference" else ""
+            also = " (the reference engine runs this problem)" if engine and not is_reference_engine(engine) else ""
             lines.append(f"{r.problem:<26} {'-':<38} {'':>13} {'':>13} {'':>10} {'':>8}  SKIP{also}: {r.reason}")
             continue
         res = "pass" if r.passed else "FAIL"
@@ -48,7 +54,8 @@ def format_table(records: Sequence[Record | Skipped], engine: str = "reference")
 
 def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    records = run_suite(args.engine, args.problem, args.workdir)
+    engine = args.engine or reference_engine()
+    records = run_suite(engine, args.problem, args.workdir)
     from ..run import mpi_comm  # noqa: PLC0415
 
     comm = mpi_comm()
@@ -58,8 +65,8 @@ def main(args: argparse.Namespace) -> int:
         json.dump([r.to_dict() for r in records], sys.stdout, indent=1)
         sys.stdout.write("\n")
     else:
-        sys.stdout.write(format_table(records, args.engine) + "\n")
-        sys.stdout.write(f"engine {args.engine}: {time.perf_counter() - t0:.1f} s\n")
+        sys.stdout.write(format_table(records, engine) + "\n")
+        sys.stdout.write(f"engine {engine}: {time.perf_counter() - t0:.1f} s\n")
     return 0 if all_passed(records) else 1
 
 

@@ -1,9 +1,9 @@
-"""Production settings: h = dx on a porous lattice body from the real ``lattice`` filler,
-and the wave speed at h = dx.
+"""Production settings: h = dx on a porous lattice body from the real filler (the filler
+role's default, ``lattice`` among the shipped plugins), and the wave speed at h = dx.
 
 ``porous_gradient_identity``: a rubble-pile sphere (radius 10 dx, 150 overlapping
 pebbles of radius 2-5 dx, "solid inside" profile, bulk porosity 0.30, seed 3) filled
-by the ``lattice`` filler at h = dx. The body gets the linear velocity field
+by the default filler at h = dx. The body gets the linear velocity field
 v = -eps_dot (x - x_c) e_x. The material is a kinematic probe: von Mises plastic with
 a yield stress of 1 mPa (S returns to ~0 every step, so the plastic-strain increment is
 the whole elastic trial, d eps_p = (2/3) |d_xx| dt for an exact strain rate, to
@@ -30,13 +30,25 @@ import logging
 import numpy as np
 
 from ..model import OLIVINE, ImpactSetup, Material
-from .base import Problem, Unsupported, register
-from .problems import ElasticWaveProblem
+from .base import Problem, Unsupported
+from .waves import ElasticWaveProblem
+
+
+def default_filler() -> str:
+    """The filler role's default backend: the available one with the highest
+    ``default_priority`` (:meth:`rubblebridge.plugins.Registry.default`)."""
+    from ..plugins import get_registry
+
+    name = get_registry().default("filler")
+    if name is None:
+        raise Unsupported("no filler backend declares a default_priority: no default filler for the porous body")
+    return name
 
 
 def porous_sphere(radius: float = 10.0, dx: float = 1.0, porosity: float = 0.30, seed: int = 3,
                   n_pebbles: int = 150, material: Material = OLIVINE):
-    """A rubble-pile sphere (m) filled by the real ``lattice`` filler at h = dx: a Body."""
+    """A rubble-pile sphere (m) filled at h = dx by the default filler (:func:`default_filler`;
+    the ``lattice`` filler among the shipped plugins, which the options below are for): a Body."""
     import rubblebridge
     from ..backends import StageContext
     from ..model import GRAZING, INSIDE, Excised
@@ -51,7 +63,7 @@ def porous_sphere(radius: float = 10.0, dx: float = 1.0, porosity: float = 0.30,
     ex = Excised(shape=Shape.sphere(radius), position=c, radius=r, status=status,
                  inside_volume=4.0 / 3.0 * np.pi * r**3, equivalent_radius=r,
                  pebble_id=np.arange(len(r), dtype=np.int32))
-    filler = rubblebridge.backend("filler", "lattice", dx=dx, h_factor=1.0, bulk_porosity=porosity,
+    filler = rubblebridge.backend("filler", default_filler(), dx=dx, h_factor=1.0, bulk_porosity=porosity,
                                   profile="solid-inside")
     import tempfile
 
@@ -60,7 +72,6 @@ def porous_sphere(radius: float = 10.0, dx: float = 1.0, porosity: float = 0.30,
         return filler.fill(ex, material, ctx)
 
 
-@register
 class PorousGradientProblem(Problem):
     __doc__ = __doc__
     name = "porous_gradient_identity"
@@ -104,7 +115,6 @@ class PorousGradientProblem(Problem):
                                  f"{self.realised_porosity:.3f}, 10th percentile {q10:.3f}")]
 
 
-@register
 class ElasticWaveHdxProblem(ElasticWaveProblem):
     """The elastic wave at the production smoothing length h = dx (full lattice)."""
 

@@ -39,8 +39,8 @@ from ..model import OLIVINE, Material
 from ..physics import damage as dmg
 from ..physics import eos
 from ..physics import strength as stren
-from .base import Problem, Unsupported, register
-from .problems import COLUMN_WIDTH, H_OVER_DX, column, layer_means, make_setup
+from .base import Problem, Unsupported
+from .setups import COLUMN_WIDTH, H_OVER_DX, column, layer_means, make_setup
 
 
 class UniaxialStrainProblem(Problem):
@@ -146,7 +146,6 @@ class CollinsProblem(UniaxialStrainProblem):
                                  f"sigma_eq from {self.stress_source}")]
 
 
-@register
 class CollinsIntactProblem(CollinsProblem):
     """Intact Lundborg branch: Collins strength with damage switched off (eps_fc = 1e30,
     so D stays 0); strain to 2.5 %, p to ~3 GPa, Y_i from 0.25 to 0.95 GPa."""
@@ -158,7 +157,6 @@ class CollinsIntactProblem(CollinsProblem):
         return dataclasses.replace(OLIVINE, name="olivine-no-damage", eps_fc=1e30)
 
 
-@register
 class CollinsDamagedProblem(CollinsProblem):
     """Fully damaged material (D = 1 from the start): Y = Y_d = Y_d0 + mu_d p below
     ~1 GPa, Y = Y_i above (where Y_d > Y_i), Y_d capped at Y_d,lim."""
@@ -168,7 +166,6 @@ class CollinsDamagedProblem(CollinsProblem):
     initial_damage = 1.0
 
 
-@register
 class IvanovDamageProblem(UniaxialStrainProblem):
     """Ivanov damage along the path, pre-compressed (hydrostatic, p0 = 0.6 GPa > p_c) so
     that eps_f = B (p - p_c) is pressure dependent throughout: D(t) must equal
@@ -202,7 +199,6 @@ class IvanovDamageProblem(UniaxialStrainProblem):
                                  f"{d_exp[sel][k]:.3f} at p = {pa['p_Pa'][sel][k]:.3g} Pa")]
 
 
-@register
 class DamagedTensionProblem(UniaxialStrainProblem):
     """Fully damaged material carries no tension (MODEL §7: D = 1 => p >= 0). A free
     column of D = 1 olivine (no pistons) is stretched, v_x = eps_dot0 (x - x_c): the
