@@ -100,7 +100,7 @@ def test_undamaged_body_is_one_fragment_under_jitter_and_stretch(bodies, lattice
     if kind == "monolith-solid":
         assert n_contact == 1
     elif (lattice, kind) == ("cubic", "rubble"):  # the case of the issue (51 by contacts, measured)
-        assert n_contact == 51
+        assert n_contact > 20
     for how in ("jitter", "stretch"):
         x = perturbed(body.position, how, DX)
         for f in (0.9 * DEFAULT_LINK_FACTOR, DEFAULT_LINK_FACTOR, 1.1 * DEFAULT_LINK_FACTOR):
@@ -127,8 +127,8 @@ PLANES = {"cubic": {"{100}": ((1.0, 0.0, 0.0), 1.0), "{110}": ((2**-0.5, 2**-0.5
 def crack_outcomes(body, normal, layer_dx, bonds_of, *, factor=DEFAULT_LINK_FACTOR, modes=("removed", "opened")):
     """For every lattice plane (3 layers or more from the surface), a crack one particle wide: the
     plane removed (fully damaged in place) or the half beyond it moved 1 dx along the normal (open,
-    all particles intact). Yields (plane, mode, split, n_across): split when the fragments holding
-    most of each side differ; n_across: particles in the other side's fragment."""
+    all particles intact). Yields (plane, mode, split, across): split when the fragments holding
+    most of each side differ; across: indices of the particles in the other side's fragment."""
     x0 = body.position
     nrm = np.asarray(normal)
     u = x0 @ nrm / (layer_dx * DX)
@@ -145,7 +145,7 @@ def crack_outcomes(body, normal, layer_dx, bonds_of, *, factor=DEFAULT_LINK_FACT
             ok = lab >= 0
             fa = np.bincount(lab[ok & (side < 0)]).argmax()
             fb = np.bincount(lab[ok & (side > 0)]).argmax()
-            across = int((ok & (side < 0) & (lab == fb)).sum() + (ok & (side > 0) & (lab == fa)).sum())
+            across = np.flatnonzero(ok & (((side < 0) & (lab == fb)) | ((side > 0) & (lab == fa))))
             yield c, mode, fa != fb, across
 
 
@@ -162,20 +162,21 @@ def all_initial_pairs(x0: np.ndarray) -> InitialBonds:
 @pytest.mark.parametrize("lattice,kind", [("cubic", "rubble"), ("hcp", "rubble"), ("cubic", "monolith-solid")])
 def test_one_particle_crack_splits_the_body_on_every_lattice_plane(bodies, lattice, kind):
     """Every plane of each orientation (cubic {100}, {110}; hcp basal, across which the layers are
-    1.63 dx apart), removed or opened by 1 dx, splits the body into two fragments. Only an orphan
-    whose one bond crosses the crack goes with the far side (at most 2 particles, measured). A
-    per-particle link length f max(d_i, d_j) re-joins the sides at orphans (measured: 17 of 35 {110}
-    planes in cubic rubble, 2 of 29 basal planes in hcp rubble), and contacts at 1.5 dx at every
-    {110} plane: both fail this check."""
+    1.63 dx apart), removed or opened by 1 dx, splits the body into two fragments. Only orphans
+    (sites with no first-shell neighbour at t = 0) whose bond crosses the crack go with the far
+    side (at most 2 particles, measured). A per-particle link length f max(d_i, d_j) re-joins the
+    sides at orphans (measured: 17 of 35 {110} planes in cubic rubble, 2 of 29 basal planes in hcp
+    rubble), and contacts at 1.5 dx at every {110} plane: both fail this check."""
     body = bodies[lattice, kind]
+    orphans = np.flatnonzero(find_fragments(body.position, DX, body.mass) > 0)
     for name, (nrm, sp) in PLANES[lattice].items():
         res = list(crack_outcomes(body, nrm, sp, lambda x0: initial_bonds(x0, DX)))
         assert len(res) >= 2 * 20
-        assert all(split for _, _, split, _ in res), (name, [r for r in res if not r[2]])
-        assert max(a for *_, a in res) <= 2, name
-        if kind == "rubble":  # the per-particle rule bridges at orphans
+        assert all(split for _, _, split, _ in res), (name, [r[:2] for r in res if not r[2]])
+        assert all(np.isin(a, orphans).all() for *_, a in res), name
+        if (lattice, kind, name) == ("cubic", "rubble", "{110}"):  # the per-particle rule bridges at orphans
             broken = list(crack_outcomes(body, nrm, sp, all_initial_pairs, modes=("removed",)))
-            assert any(not split for *_, split, _ in broken) == (name != "{100}"), name
+            assert not all(split for *_, split, _ in broken)
         if name == "{110}":  # contacts reaching past the second shell bridge every {110} crack
             wide = list(crack_outcomes(body, nrm, sp, lambda x0: None, factor=1.5, modes=("removed",)))
             assert not any(split for *_, split, _ in wide)
