@@ -18,7 +18,8 @@ Layout::
         output                the stage's frozen dataclass, serialised generically
 
 Code: this module (files, transactions, stages, verification), :mod:`rubblebridge.trajectory`
-(the H5MD trajectory and observables), :mod:`rubblebridge.h5util` (checksums, dataclass I/O).
+(writing the H5MD trajectory and observables), :mod:`rubblebridge.trajectory_read` (reading and
+checking them), :mod:`rubblebridge.h5util` (checksums, dataclass I/O).
 
 ``MDAnalysis.Universe(path)`` opens the file (the H5MD group is named
 ``trajectory`` as MDAnalysis expects). MDAnalysis knows no metre length unit, so
