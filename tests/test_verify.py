@@ -15,7 +15,8 @@ from rubblebridge.verify.base import all_passed, counts
 FAST = ["kernel", "gravity_coupling", "conservation", "lithostatic_sphere", "grueneisen_release",
         "collins_intact_uniaxial", "collins_damaged_uniaxial", "ivanov_damage_uniaxial",
         "tension_damaged_no_tension"]
-SLOW = ["elastic_wave", "elastic_wave_h_dx", "planar_shock_1kms", "planar_shock_2kms", "planar_shock_5kms"]
+SLOW = ["elastic_wave", "elastic_wave_h_dx", "planar_shock_1kms", "planar_shock_2kms", "planar_shock_5kms",
+        "tension_intact_spall"]
 #: problems whose reference pass waits for the reference solver's corrected gradient (MODEL §8)
 NEEDS_CORRECTED_GRADIENT = ["porous_gradient_identity"]
 #: the issue's tolerances; the problems must not be looser
@@ -23,7 +24,8 @@ MAX_TOL = {"kernel": 1e-3, "elastic_wave": 0.02, "elastic_wave_h_dx": 0.03, "sho
            "pressure_Pa": 0.05, "lithostatic_sphere": 0.10, "momentum": 1e-10, "energy": 0.01,
            "gravity_coupling": 1e-9, "grueneisen_release": 0.02, "collins_intact_uniaxial": 0.05,
            "collins_damaged_uniaxial": 0.05, "ivanov_damage_uniaxial": 0.02,
-           "tension_damaged_no_tension": 0.05, "porous_gradient_identity": 0.02}
+           "tension_damaged_no_tension": 0.05, "porous_gradient_identity": 0.02,
+           "tension_intact_spall": 0.05}
 
 
 def reference_has_corrected_gradient() -> bool:

@@ -14,13 +14,15 @@ from .gravity import GravityCouplingProblem, LithostaticSphereProblem
 from .porous import ElasticWaveHdxProblem, PorousGradientProblem
 from .shocks import GrueneisenReleaseProblem, PlanarShock1, PlanarShock2, PlanarShock5
 from .strength import CollinsDamagedProblem, CollinsIntactProblem, DamagedTensionProblem, IvanovDamageProblem
+from .tension import IntactTensionProblem
 from .waves import ElasticWaveProblem, KernelProblem
 
 #: the built-in problems in the order ``run_suite`` runs them
 BUILT_IN = (KernelProblem, ElasticWaveProblem, PlanarShock1, PlanarShock2, PlanarShock5,
             LithostaticSphereProblem, ConservationProblem, GravityCouplingProblem, GrueneisenReleaseProblem,
             PorousGradientProblem, ElasticWaveHdxProblem,
-            CollinsIntactProblem, CollinsDamagedProblem, IvanovDamageProblem, DamagedTensionProblem)
+            CollinsIntactProblem, CollinsDamagedProblem, IvanovDamageProblem, DamagedTensionProblem,
+            IntactTensionProblem)
 
 for _cls in BUILT_IN:
     register(_cls)
