@@ -18,7 +18,7 @@ no face neighbour, as the rubble fill's porous rims do), the same damage, jitter
 0.03 dx. Timed against the contacts-only linking in the same run: standalone
 (bonds + labelling vs labelling) and as :func:`analyse` spends it (before: the
 final labelling plus one of the t = 0 body for n_fragments_initial; now: the
-bonds, which give n_fragments_initial, plus the final labelling).
+bonds, which give n_fragments_initial, plus the final labelling), interleaved.
 
     python benchmarks/fragments.py [--n-side 100] [--vacancy 0.42]
 """
@@ -103,17 +103,24 @@ def bridging_bonds(x0: np.ndarray, xj: np.ndarray, ok: np.ndarray, m: np.ndarray
     """Contacts only vs contacts + bridging bonds on a porous body (module docstring)."""
     keep = np.random.default_rng(1).random(len(x0)) >= vacancy
     y0, y, okp, mp = x0[keep], xj[keep], ok[keep], m[keep]
-    t_old, lab_old = timed(lambda: find_fragments(y, 1.0, mp, okp, link_length_factor=1.2), repeat)
-    t_b, bonds = timed(lambda: initial_bonds(y0, 1.0, link_length_factor=1.2), repeat)
-    t_new, lab_new = timed(lambda: find_fragments(y, 1.0, mp, okp, link_length_factor=1.2, bonds=bonds), repeat)
+    t_old = t_b = t_new = t_t0 = np.inf
+    for _ in range(repeat):  # interleaved, best of each (a shared machine's load drifts)
+        t_old = min(t_old, timed(lambda: find_fragments(y, 1.0, mp, okp, link_length_factor=1.2), 1)[0])
+        t_t0 = min(t_t0, timed(lambda: find_fragments(y0, 1.0, mp, link_length_factor=1.2), 1)[0])
+        t, bonds = timed(lambda: initial_bonds(y0, 1.0, link_length_factor=1.2), 1)
+        t_b = min(t_b, t)
+        t_new = min(t_new, timed(lambda: find_fragments(y, 1.0, mp, okp, link_length_factor=1.2, bonds=bonds), 1)[0])
+    lab_old = find_fragments(y, 1.0, mp, okp, link_length_factor=1.2)
+    lab_new = find_fragments(y, 1.0, mp, okp, link_length_factor=1.2, bonds=bonds)
     print(f"porous body: {len(y0):,} particles (vacancy {vacancy}); t = 0: {bonds.n_contact_components} contact "
           f"components -> {bonds.n_components} with {bonds.n} bridging bonds ({t_b:.3f} s)")
     print(f"  final state, contacts only     : {t_old:.3f} s, {lab_old.max() + 1} fragments, "
           f"M_lr/M_intact = {np.bincount(lab_old[lab_old >= 0]).max() / okp.sum():.4f}")
     print(f"  final state, + bridging bonds  : {t_new:.3f} s, {lab_new.max() + 1} fragments, "
           f"M_lr/M_intact = {np.bincount(lab_new[lab_new >= 0]).max() / okp.sum():.4f}")
-    print(f"  ratio new/old standalone (bonds + labelling) = {(t_b + t_new) / t_old:.2f}; as analyse spends it "
-          f"(bonds + labelling vs two labellings) = {(t_b + t_new) / (2 * t_old):.2f}")
+    print(f"  t = 0 body, contacts only      : {t_t0:.3f} s (what analyse spent on n_fragments_initial before)")
+    print(f"  ratio new/old standalone (bonds + labelling vs labelling) = {(t_b + t_new) / t_old:.2f}; as analyse "
+          f"spends it (bonds + labelling vs t = 0 + final labelling) = {(t_b + t_new) / (t_t0 + t_old):.2f}")
 
 
 if __name__ == "__main__":
