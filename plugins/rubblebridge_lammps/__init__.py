@@ -74,8 +74,12 @@ class LammpsPeri(_LammpsSolver):
         o = _verify_common(problem, overrides)
         o.pop("alpha", None)
         o.pop("beta", None)
-        if problem.startswith("planar_shock") or problem == "lithostatic_sphere":
-            raise Unsupported(f"{problem}: PERI has no EOS / pressure; not expressible")
+        if problem.startswith("planar_shock"):
+            raise Unsupported(f"{problem}: PERI has no EOS: its linear bond solid cannot follow the Hugoniot "
+                              "Us = C1 + S1 up (a front would run at its c_L) and it reports no pressure")
+        if problem == "lithostatic_sphere":
+            raise Unsupported(f"{problem}: the problem's material is a fluid (no shear strength); PMB is an elastic "
+                              "solid with Poisson ratio 1/4 and reports no pressure")
         return o
 
 
