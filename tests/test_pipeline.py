@@ -40,14 +40,15 @@ def test_all_stages_and_required_keys(done_run):
     assert s["impact"]["q_erg_per_g"] == pytest.approx(1e4 * s["impact"]["q_J_per_kg"])
     assert abs(s["fill"]["bulk_porosity"] - 0.40) <= 0.002
     # the analysed M_lr is the largest fragment of the archive's last snapshot, recomputed here
-    from rubblebridge.analysis.fragments import eligible_mask, find_fragments
+    from rubblebridge.analysis.fragments import eligible_mask, find_fragments, initial_bonds
 
     arc = Archive(run.archive_path)
     last = arc.snapshot(-1)
     body = run.load("impact").body
-    fid = find_fragments(last.position, s["analysis"]["lattice_spacing_m"], body.mass,
-                         eligible_mask(last.damage, last.eroded, body.n),
-                         link_length_factor=s["analysis"]["link_length_factor"])
+    dx, f = s["analysis"]["lattice_spacing_m"], s["analysis"]["link_length_factor"]
+    bonds = initial_bonds(body.position, dx, group=body.body_id, link_length_factor=f)
+    fid = find_fragments(last.position, dx, body.mass, eligible_mask(last.damage, last.eroded, body.n),
+                         link_length_factor=f, bonds=bonds)
     m_lr = body.mass[fid == 0].sum() / body.mass[body.body_id == 0].sum()
     assert s["analysis"]["m_lr_fraction"] == pytest.approx(m_lr, rel=1e-12)
     assert s["analysis"]["time_s"] == pytest.approx(last.time, rel=1e-12)
