@@ -120,6 +120,10 @@ class GravityBackend(Backend):
 
     role = "gravity"
     Options = GravityOptions
+    #: True when compute() is the exact softened pairwise sum (no approximation), equal to
+    #: :func:`rubblebridge.physics.gravity.direct_sum` to round-off; the verification
+    #: problems run their engines with such a backend (``rubblebridge.verify.gravity``)
+    exact: ClassVar[bool] = False
 
     @abc.abstractmethod
     def compute(self, positions: np.ndarray, masses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -272,6 +276,10 @@ class SolverBackend(Backend):
 
     role = "solver"
     Options = SolverOptions
+    #: True for the engine that implements the host's material model (rubblebridge.physics)
+    #: directly: ``rubblebridge verify`` runs it by default and ``crossval`` compares the
+    #: other engines with it (``rubblebridge.verify.reference_engine``)
+    reference_engine: ClassVar[bool] = False
 
     @abc.abstractmethod
     def run(self, setup: "ImpactSetup", gravity: GravityBackend | None, ctx: StageContext) -> "SolverResult":
