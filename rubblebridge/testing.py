@@ -29,9 +29,10 @@ from rubblebridge.backends import StageContext
 from rubblebridge.errors import InputError
 from rubblebridge.model import (Aggregate, Body, ImpactSetup, OLIVINE, PROJECTILE, PebbleSet, Snapshot,
                                 SolverResult, TARGET)
+from rubblebridge.reaccumulate import HandOff, Reaccumulation, bound_to_largest
 
-__all__ = ["G", "AggregatorConformance", "FillerConformance", "GravityConformance", "SolverConformance",
-           "small_pebbles", "sphere_excised", "tiny_impact"]
+__all__ = ["G", "AggregatorConformance", "FillerConformance", "GravityConformance", "ReaccumulatorConformance",
+           "SolverConformance", "homologous_cloud", "small_pebbles", "sphere_excised", "tiny_impact"]
 
 G = 6.674e-11
 
@@ -319,3 +320,108 @@ class SolverConformance(_Base):
         x, v = snaps[-1].position, snaps[-1].velocity
         np.testing.assert_allclose(again[-1].position, x, rtol=0, atol=1e-12 * float(np.abs(x).max()))
         np.testing.assert_allclose(again[-1].velocity, v, rtol=0, atol=1e-12 * float(np.abs(v).max()))
+
+
+def homologous_cloud(n=100, k=0.5, seed=3, fill=0.2, density=3000.0, G=G) -> HandOff:
+    """n spheres (radii 0.8-1.2 m, no two touching) at random in a sphere of volume filling ``fill``,
+    moving radially at v = k v_esc(R) x / R, v_esc(R) = sqrt(2 G M / R): a homologous flow (no two
+    spheres approach while it lasts) in which every shell has energy (k^2 - 1) G M(<d) / d per unit
+    mass, negative (it falls back) for k < 1, positive (it escapes) for k > 1. Target radius: the
+    cloud's, so t_ff = sqrt(R^3 / (G M))."""
+    from rubblebridge.packing import place_in_sphere
+
+    rng = np.random.default_rng(seed)
+    r = rng.uniform(0.8, 1.2, n)
+    m = 4.0 / 3.0 * np.pi * r**3 * density
+    R = float((np.sum(r**3) / fill) ** (1.0 / 3.0))
+    x = place_in_sphere(r, R, rng)
+    v = k * np.sqrt(2.0 * G * m.sum() / R) * x / R
+    return HandOff.from_spheres(m, r, x, v, target_radius=R, G=G)
+
+
+class ReaccumulatorConformance(_Base):
+    """Re-accumulation of a homologous cloud of spheres (:func:`homologous_cloud`): a cold one
+    (k = 0.5) collapses into a largest remnant holding most of the mass, a hot one (k = 2)
+    disperses; mass and momentum are conserved, the result's arrays agree with its summary and
+    with the host's binding criterion; same seed, same result; a resume gives the earlier answer."""
+
+    role = "reaccumulator"
+    cloud_n = 100
+    required_keys = ("m_lr_fraction", "bound_mass_fraction", "largest_body_fraction", "n_bodies")
+    #: cold cloud: M_lr / M_target and the bound fraction at least this (a few bodies may be flung out)
+    collapse_fraction = 0.9
+    #: hot cloud: M_lr / M_target at most this (mutually bound neighbours may stay together)
+    disperse_fraction = 0.1
+    #: |sum m v (end) - sum m v (hand-off)| / sum m |v| (hand-off); exact pair forces give round-off
+    momentum_rtol = 1e-6
+    #: options that make the backend write its resume files often (e.g. a short checkpoint interval)
+    checkpoint_options: dict = {}
+
+    @pytest.fixture(scope="class")
+    @classmethod
+    def cold(cls, tmp_path_factory):
+        wd = tmp_path_factory.mktemp("reacc")
+        ho = homologous_cloud(cls.cloud_n, 0.5)
+        ctx = StageContext(workdir=wd, seed=7, progress=False)
+        return ho, cls.make(**cls.checkpoint_options).reaccumulate(ho, ctx), wd
+
+    def test_returns_reaccumulation(self, cold):
+        ho, res, _ = cold
+        assert isinstance(res, Reaccumulation)
+        f = res.n
+        assert 1 <= f <= ho.n
+        assert res.radius_m.shape == (f,) and res.position_m.shape == (f, 3) and res.velocity_m_s.shape == (f, 3)
+        assert res.escaped.shape == (f,) and res.cluster_id.shape == (f,) and res.bound.shape == (f,)
+        assert res.body_of.shape == (ho.n,) and res.body_of.min() >= 0 and res.body_of.max() < f
+        assert np.all(np.bincount(res.body_of, minlength=f) >= 1), "a final body no hand-off body ended in"
+        np.testing.assert_array_equal(res.cluster_id < 0, res.escaped)
+        assert np.any(res.cluster_id == 0) and np.all(np.isfinite(res.position_m))
+
+    def test_summary_keys_agree_with_the_arrays(self, cold):
+        ho, res, _ = cold
+        s = res.summary
+        for k in self.required_keys:
+            assert k in s and np.isfinite(s[k]), k
+        assert s["n_bodies"] == res.n
+        m = res.mass_kg
+        assert s["m_lr_fraction"] == pytest.approx(m[res.cluster_id == 0].sum() / ho.target_mass_kg, rel=1e-9)
+        assert s["largest_body_fraction"] == pytest.approx(m.max() / ho.target_mass_kg, rel=1e-9)
+        assert s["bound_mass_fraction"] == pytest.approx(m[res.bound].sum() / ho.total_mass_kg, rel=1e-9)
+        # bound: MODEL.md §10's iterative criterion about the largest remnant, on the returned bodies
+        want = bound_to_largest(res.position_m, res.velocity_m_s, m, res.cluster_id == 0, self.make().options.G)
+        np.testing.assert_array_equal(res.bound, want)
+
+    def test_mass_conserved(self, cold):
+        """Each final body holds the mass of the hand-off bodies that ended in it (merging adds)."""
+        ho, res, _ = cold
+        np.testing.assert_allclose(np.bincount(res.body_of, weights=ho.mass_kg, minlength=res.n), res.mass_kg,
+                                   rtol=1e-12)
+
+    def test_momentum_conserved(self, cold):
+        ho, res, _ = cold
+        p0 = (ho.mass_kg[:, None] * ho.velocity_m_s).sum(0)
+        p1 = (res.mass_kg[:, None] * res.velocity_m_s).sum(0)
+        scale = float(np.sum(ho.mass_kg * np.linalg.norm(ho.velocity_m_s, axis=1)))
+        assert np.linalg.norm(p1 - p0) <= self.momentum_rtol * scale
+
+    def test_cold_cloud_collapses(self, cold):
+        _, res, _ = cold
+        assert res.summary["m_lr_fraction"] >= self.collapse_fraction, res.summary["m_lr_fraction"]
+        assert res.summary["bound_mass_fraction"] >= self.collapse_fraction, res.summary["bound_mass_fraction"]
+
+    def test_hot_cloud_disperses(self, tmp_path):
+        """k = 2 for 3 t_ff (the cloud's radius grows about tenfold)."""
+        res = self.make(t_ff_multiple=3.0).reaccumulate(homologous_cloud(self.cloud_n, 2.0),
+                                                        StageContext(workdir=tmp_path, seed=7, progress=False))
+        assert res.summary["m_lr_fraction"] <= self.disperse_fraction, res.summary["m_lr_fraction"]
+        assert res.summary["bound_mass_fraction"] <= self.disperse_fraction, res.summary["bound_mass_fraction"]
+
+    def test_same_seed_same_result_and_resume(self, cold, tmp_path):
+        """A fresh run with the same seed gives the same bodies; so does a run with ``ctx.resume``
+        in the workdir of the first run (what it left there, as after a crash at its last checkpoint)."""
+        ho, res, wd = cold
+        for resume, where in ((False, tmp_path), (True, wd)):
+            ctx = StageContext(workdir=where, seed=7, progress=False, resume=resume)
+            again = self.make(**self.checkpoint_options).reaccumulate(ho, ctx)
+            for f in ("mass_kg", "radius_m", "position_m", "velocity_m_s", "cluster_id", "body_of"):
+                np.testing.assert_array_equal(getattr(again, f), getattr(res, f), err_msg=f"{f} (resume={resume})")

@@ -15,7 +15,7 @@ import pytest
 
 import rubblebridge
 from rubblebridge.plugins import build_registry, reset_registry
-from rubblebridge.testing import G, GravityConformance
+from rubblebridge.testing import G, GravityConformance, ReaccumulatorConformance
 
 EXAMPLE = Path(__file__).parent / "data" / "rb_plummer.py"
 
@@ -84,3 +84,9 @@ def test_solver_resume_base_with_the_reference_solver(tmp_path):
         resumable = True
 
     ReferenceResume().test_resume_from_snapshot(tmp_path)
+
+
+class TestReboundReaccumulatorConformance(ReaccumulatorConformance):
+    """The default reaccumulator against the bases (its own physics tests: tests/test_reaccumulate.py)."""
+    backend_name = "rebound"
+    checkpoint_options = {"checkpoint_interval": 1.0}
