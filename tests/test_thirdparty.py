@@ -1,7 +1,8 @@
 """A third-party plugin distribution (tests/thirdparty: one backend of each role, each class with
 its Options in <= 30 lines) installed for real with pip, then proved against ``rubblebridge.testing``
 in a fresh interpreter that finds it only through its installed entry point; deliberately broken
-variants of four of them fail their conformance classes."""
+variants of four of them fail their conformance classes. About 10-30 s (pip install, a fresh
+interpreter running 43 + 5 conformance tests and a tiny pipeline run), depending on the load."""
 
 from __future__ import annotations
 
@@ -245,7 +246,6 @@ def _env(site: Path) -> dict:
     return {**env, "PYTHONPATH": os.pathsep.join(path), "RB_THIRDPARTY_SITE": str(site)}
 
 
-@pytest.mark.slow
 def test_cli_lists_the_installed_backends_with_their_plugin(site):
     out = subprocess.run([sys.executable, "-m", "rubblebridge", "backends"], env=_env(site), check=True,
                          capture_output=True, text=True, timeout=300).stdout
@@ -254,7 +254,6 @@ def test_cli_lists_the_installed_backends_with_their_plugin(site):
         assert rows.get((role, name)) == [role, name, "yes", "rb_thirdparty"], out
 
 
-@pytest.mark.slow
 def test_installed_backends_pass_and_broken_ones_fail_the_conformance(site, tmp_path):
     """pytest on the conformance subclasses, in a fresh interpreter with PYTHONPATH = the install."""
     roles = {role: name for role, (_, name) in BACKENDS.items()}
