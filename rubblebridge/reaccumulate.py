@@ -154,9 +154,9 @@ def handoff(initial: Body, final: Snapshot, *, fragment_id: np.ndarray | None = 
     """Fragments and free particles of ``final`` as spheres (see the module docstring).
 
     fragment_id (N,): fragment per particle as the analysis stage labelled them (-1: in no
-    fragment); when None they are found here with :func:`find_fragments` (link_length_factor
-    None: its default). density kg/m^3: 0 uses each particle's own density."""
-    from .analysis.fragments import eligible_mask, find_fragments
+    fragment); when None they are found here as the analysis finds them (:class:`BodyLinker`;
+    link_length_factor None: its default). density kg/m^3: 0 uses each particle's own density."""
+    from .analysis.fragments import DEFAULT_LINK_FACTOR, BodyLinker, eligible_mask
 
     n = initial.n
     if final.position.shape[0] != n:
@@ -169,8 +169,10 @@ def handoff(initial: Body, final: Snapshot, *, fragment_id: np.ndarray | None = 
         (initial.flags & FLAG_ERODED) != 0)
     if fragment_id is None:
         mask = eligible_mask(final.damage, eroded, n, damage_proxy=damage_proxy, damage_threshold=damage_threshold)
-        kw = {} if link_length_factor is None else {"link_length_factor": link_length_factor}
-        fid = find_fragments(final.position, initial.h, m, mask, **kw)
+        f = DEFAULT_LINK_FACTOR if link_length_factor is None else link_length_factor
+        linker = BodyLinker.for_body(initial.position, initial.spacing, (initial.flags & FLAG_ERODED) != 0,
+                                     initial.body_id, link_length_factor=f)
+        fid = linker.label(final.position, m, mask)
     else:
         fid = np.asarray(fragment_id, np.int64)
         if fid.shape != (n,):

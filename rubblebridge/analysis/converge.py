@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model import ImpactSetup, Snapshot
-from .fragments import DEFAULT_LINK_FACTOR, find_fragments, lattice_geometry
+from ..model import FLAG_ERODED, ImpactSetup, Snapshot
+from .fragments import DEFAULT_LINK_FACTOR, BodyLinker
 
 #: smallest fragment (particles) counted in the fragment set
 RESOLVED_PARTICLES = 10
@@ -43,7 +43,9 @@ class ConvergenceMonitor:
         self.target = np.asarray(b.body_id) == 0
         self.m = np.asarray(b.mass, float)
         self.m_target = float(self.m[self.target].sum())
-        self.spacing = lattice_geometry(b.position, b.spacing).spacing_m
+        eroded0 = (np.asarray(b.flags) & FLAG_ERODED) != 0
+        self.linker = BodyLinker.for_body(b.position, b.spacing, eroded0, b.body_id,
+                                          link_length_factor=self.link_length_factor)
 
     @classmethod
     def for_setup(cls, setup: ImpactSetup, window_crossings: float, tol: float,
@@ -61,8 +63,7 @@ class ConvergenceMonitor:
         if snap.eroded is not None:
             dead |= np.asarray(snap.eroded, bool)
         damaged = float(self.m[self.target & dead].sum()) / self.m_target
-        fid = find_fragments(snap.position, self.spacing, self.m, ~dead,
-                             link_length_factor=self.link_length_factor)
+        fid = self.linker.label(snap.position, self.m, ~dead)
         ok = fid >= 0
         if not ok.any():
             return damaged, 0.0, 0

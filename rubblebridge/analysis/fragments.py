@@ -296,6 +296,36 @@ def find_fragments(position: np.ndarray, h: np.ndarray, mass: np.ndarray, mask: 
 
 
 @dataclass(frozen=True)
+class BodyLinker:
+    """The fragment definition of one initial body: its lattice spacing (m), the link factor
+    and its bridging bonds, computed once; :meth:`label` applies them to any later state.
+    The analysis stage, the convergence monitor and the re-accumulation hand-off all use it,
+    so they agree on what a fragment is."""
+
+    spacing_m: float
+    link_length_factor: float
+    bonds: InitialBonds
+    geometry: LatticeGeometry
+
+    @classmethod
+    def for_body(cls, position: np.ndarray, spacing: float, eroded: np.ndarray | None = None,
+                 body_id: np.ndarray | None = None, *,
+                 link_length_factor: float = DEFAULT_LINK_FACTOR) -> "BodyLinker":
+        """position (N,3) m at t = 0; spacing: the body's nominal dx (m, the fallback of
+        :func:`lattice_geometry`); eroded (N,) bool at t = 0; body_id (N,): bonds stay inside one body."""
+        n = np.asarray(position).shape[0]
+        geo = lattice_geometry(position, spacing)
+        mask0 = eligible_mask(None, eroded, n)
+        bonds = initial_bonds(position, geo.spacing_m, mask0, body_id, link_length_factor=link_length_factor)
+        return cls(geo.spacing_m, float(link_length_factor), bonds, geo)
+
+    def label(self, position: np.ndarray, mass: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """Fragment id per particle of a later state (see :func:`find_fragments`)."""
+        return find_fragments(position, self.spacing_m, mass, mask, link_length_factor=self.link_length_factor,
+                              bonds=self.bonds)
+
+
+@dataclass(frozen=True)
 class FragmentTable:
     """One row per fragment, sorted by mass (row 0 = largest remnant).
 
