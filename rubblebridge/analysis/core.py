@@ -38,8 +38,8 @@ from ..options import Options, opt
 from .displacement import Bands, displacement, find_bands
 from .distribution import SlopeFit, cumulative, fit_slope
 from .escape import bind_fragments, classify, gravity_backend, specific_binding_energy_J_per_kg
-from .fragments import (DAMAGE_PROXIES, DEFAULT_LINK_FACTOR, SECOND_SHELL, FragmentTable, eligible_mask,
-                        find_fragments, fragment_table, initial_bonds, lattice_geometry)
+from .fragments import (DAMAGE_PROXIES, DEFAULT_LINK_FACTOR, SECOND_SHELL, BodyLinker, FragmentTable,
+                        eligible_mask, fragment_table)
 
 log = logging.getLogger("rubblebridge.analysis")
 
@@ -168,9 +168,13 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
     alive = ~eroded
 
     # ---- lattice, link length, fragments and largest remnant
-    geo = lattice_geometry(initial.position, initial.spacing)
-    dx = geo.spacing_m
     f_link = float(opts.link_length_factor)
+    # spacing and bridging bonds of the undamaged t = 0 body (edge / corner contacts of a porous
+    # fill), per body
+    linker = BodyLinker.for_body(initial.position, initial.spacing, (initial.flags & FLAG_ERODED) != 0,
+                                 initial.body_id, link_length_factor=f_link)
+    geo, bonds = linker.geometry, linker.bonds
+    dx = geo.spacing_m
     if not 1.0 < f_link < SECOND_SHELL:
         notes.append(f"link length {f_link:g} dx lies outside the gap between the first (1 dx) and the "
                      f"second (sqrt 2 dx) neighbour shell: fragments depend on noise or merge across edges")
@@ -179,10 +183,7 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
                      f"{initial.spacing:.4g} m; links use the measured one")
     mask = eligible_mask(final.damage, eroded, n, damage_proxy=opts.damage_proxy,
                          damage_threshold=opts.damage_threshold)
-    # bridging bonds of the undamaged t = 0 body (edge / corner contacts of a porous fill), per body
-    mask0 = eligible_mask(None, (initial.flags & FLAG_ERODED) != 0, n)
-    bonds = initial_bonds(initial.position, dx, mask0, initial.body_id, link_length_factor=f_link)
-    fid = find_fragments(final.position, dx, m, mask, link_length_factor=f_link, bonds=bonds)
+    fid = linker.label(final.position, m, mask)
     table = fragment_table(fid, final.position, final.velocity, m, initial.pebble_id, initial.body_id,
                            final.damage)
     n_frag0 = bonds.n_components  # the same definition on the undamaged t = 0 body
