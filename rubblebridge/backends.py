@@ -10,7 +10,10 @@ A backend class declares
   rejects unknown keys, deriving from the options base of its role
   (:class:`GravityOptions`, :class:`FillerOptions`, :class:`SolverOptions`,
   :class:`ReaccumulatorOptions`; aggregators: :class:`~rubblebridge.options.Options`),
-  whose fields the host relies on; the registry refuses a class that breaks this.
+  whose fields the host relies on; the registry refuses a class that breaks this,
+* ``default_priority`` — optional: a backend that declares an int may be the default of
+  its role; a run-file table without ``backend =`` gets the available backend of the role
+  with the highest priority (None, the default: only when named).
 
 It is built with ``cls(options)``; :func:`rubblebridge.backend` does that from
 keyword arguments. Units are SI at every interface.

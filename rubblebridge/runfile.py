@@ -22,118 +22,33 @@ omit the tables of stages it does not run (``RunConfig.stages`` lists the stages
 Numbers are checked for their type, range and physical plausibility (speeds below c,
 particle counts within the machine's memory) before anything runs; :func:`check` adds what
 needs a file: it loads the shape, checks the archive path and the analysis gravity backend.
+
+The jobs live in :mod:`.runfile_schema` (tables, stages, default backends), :mod:`.runfile_read`
+(TOML reading, overrides) and :mod:`.runfile_checks` (pre-run checks); this module parses a
+run file into a :class:`RunConfig` and re-exports their public names.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import hashlib
-import importlib
 import json
 import math
-import os
-import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 from .errors import InputError, show
 from .model import Material
-from .options import INT_MAX, Options, opt
-
-#: stage tables whose options live in a module of the host
-SECTION_OPTIONS: dict[str, tuple[str, str]] = {
-    "pebbles": ("rubblebridge.pebbles", "PebbleOptions"),
-    "shape": ("rubblebridge.shapes", "ShapeOptions"),
-    "excise": ("rubblebridge.excise", "ExciseOptions"),
-    "impact": ("rubblebridge.projectile", "ImpactOptions"),
-    "analysis": ("rubblebridge.analysis", "AnalysisOptions"),
-}
-#: tables that name a backend: table -> role (the plugins choose the default, see default_backend)
-BACKEND_SECTIONS: dict[str, str] = {
-    "aggregate": "aggregator",
-    "fill": "filler",
-    "solver": "solver",
-    "gravity": "gravity",
-    "reaccumulate": "reaccumulator",  # optional stage: on only with a [reaccumulate] table
-}
-
-
-def default_backend(section: str) -> str:
-    """The backend of a table without ``backend =``: the available backend of its role with
-    the highest ``default_priority`` (:meth:`rubblebridge.plugins.Registry.default`)."""
-    from .errors import BackendNotFound
-    from .plugins import get_registry  # noqa: PLC0415
-
-    role = BACKEND_SECTIONS[section]
-    reg = get_registry()
-    name = reg.default(role)
-    if name is None:
-        raise BackendNotFound(f"{section}.backend: not given, and no installed {role} backend is a default "
-                              f"(declares default_priority); name one: {reg._listing(role)}")
-    return name
-
-
-#: backend tables of optional stages: absent table -> stage off (backend None, nothing validated)
-OPTIONAL_STAGE_SECTIONS = ("reaccumulate",)
-TOP_LEVEL_KEYS = ("seed", "name", "description")
-OTHER_SECTIONS = ("material", "output", "campaign")
-ALL_SECTIONS = (*SECTION_OPTIONS, *BACKEND_SECTIONS, *OTHER_SECTIONS)
-
-#: which tables feed each stage (a stage is recomputed when one of them changes)
-STAGE_INPUTS: dict[str, tuple[str, ...]] = {
-    "pebbles": ("seed", "material", "pebbles"),
-    "aggregate": ("aggregate",),
-    "excise": ("shape", "excise", "fill.dx", "fill.h_factor"),
-    "fill": ("fill",),
-    "impact": ("impact", "solver", "gravity"),
-    "analysis": ("analysis",),
-    "reaccumulate": ("reaccumulate",),  # optional: runs only with a [reaccumulate] table
-}
-STAGES = tuple(STAGE_INPUTS)
-#: the tables each stage needs (a table left out may only be left out if it has no required key)
-STAGE_TABLES: dict[str, tuple[str, ...]] = {
-    "pebbles": ("pebbles",),
-    "aggregate": ("aggregate",),
-    "excise": ("shape", "excise", "fill"),   # the contact gap is the filler's h
-    "fill": ("fill",),
-    "impact": ("impact", "solver", "gravity"),
-    "analysis": ("analysis",),
-    "reaccumulate": ("reaccumulate",),
-}
-
-#: deepest nesting of tables and lists a run file may use
-MAX_DEPTH = 16
-#: longest string value (paths included; Linux PATH_MAX is 4096 bytes)
-MAX_STRING = 4096
-#: largest run file read, bytes
-MAX_FILE_BYTES = 4 * 2**20
-#: memory estimates (bytes per item) for the size checks: SPH particle (engine + archive
-#: copies), pebble (aggregator), sample point of the excision estimator
-BYTES_PER_PARTICLE = 2048
-BYTES_PER_PEBBLE = 4096
-BYTES_PER_SAMPLE = 64
-#: particle ids are 32-bit in the archive and in LAMMPS
-MAX_PARTICLES = 2**31 - 1
-
-
-@dataclass(frozen=True)
-class OutputOptions(Options):
-    """``[output]``: where the archive and figures go."""
-
-    path: str = opt("", doc="archive path (relative to the current directory); default runs/<name>.h5md")
-    figures: bool = opt(True, doc="write the standard figures (PNG + CSV) next to the archive")
-
-
-def _load_options_class(section: str) -> type[Options]:
-    module, name = SECTION_OPTIONS[section]
-    try:
-        return getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as e:
-        raise InputError(f"[{section}]: this installation cannot read that table ({e})") from None
-
+from .options import INT_MAX
+from .runfile_checks import (BYTES_PER_PARTICLE, BYTES_PER_PEBBLE, BYTES_PER_SAMPLE,  # noqa: F401 (re-exported)
+                             BYTES_PER_SNAPSHOT_PARTICLE, MAX_PARTICLES, _check_mesh_path, _check_sizes,
+                             _physical_memory, check, check_archive_path, particle_estimate)
+from .runfile_read import (MAX_DEPTH, MAX_FILE_BYTES, MAX_STRING, _key_at, _key_text,  # noqa: F401
+                           apply_overrides, check_values, parse_override, read_toml)
+from .runfile_schema import (ALL_SECTIONS, BACKEND_SECTIONS, OPTIONAL_STAGE_SECTIONS,  # noqa: F401
+                             OTHER_SECTIONS, SECTION_OPTIONS, STAGE_INPUTS, STAGE_TABLES, STAGES, TOP_LEVEL_KEYS,
+                             OutputOptions, _load_options_class, _runnable, default_backend)
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -189,159 +104,6 @@ def _check_table(name: str, value: Any) -> dict:
     if not isinstance(value, Mapping):
         raise InputError(f"{name} = {show(value)}: must be a table ([{name}])")
     return dict(value)
-
-
-def _key_text(key: str) -> str:
-    return key if len(key) <= 40 and re.fullmatch(r"[\w.\-\[\]]*", key) else show(key, 40)
-
-
-def check_values(data: Any, where: str = "") -> None:
-    """Refuse what no option can take, wherever it is: nesting deeper than MAX_DEPTH,
-    integers beyond 64 bits, strings longer than MAX_STRING, NUL characters."""
-    stack = [(data, where, 0)]
-    while stack:
-        value, key, depth = stack.pop()
-        name = key or "run file"
-        if depth > MAX_DEPTH:
-            head = ".".join(re.split(r"(?=\[)|\.", key)[:2])
-            raise InputError(f"{_key_text(head)}: nested deeper than {MAX_DEPTH} tables/lists "
-                             f"(at {show(key, 60)})")
-        if isinstance(value, Mapping):
-            for k, v in value.items():
-                if len(k) > 100:
-                    raise InputError(f"{_key_text(key + '.' + k if key else k)}: key longer than 100 characters")
-                stack.append((v, f"{key}.{k}" if key else k, depth + 1))
-        elif isinstance(value, (list, tuple)):
-            if len(value) > 100_000:
-                raise InputError(f"{_key_text(name)}: a list of {len(value)} entries (at most 100000)")
-            stack.extend((v, f"{key}[{i}]", depth + 1) for i, v in enumerate(value))
-        elif isinstance(value, bool):
-            continue
-        elif isinstance(value, int) and not -INT_MAX - 1 <= value <= INT_MAX:
-            raise InputError(f"{_key_text(name)} = {show(value)}: must be a 64-bit integer (|n| < 2**63)")
-        elif isinstance(value, str):
-            if len(value) > MAX_STRING and key != "description":
-                raise InputError(f"{_key_text(name)} = {show(value)}: longer than {MAX_STRING} characters")
-            if "\0" in value:
-                raise InputError(f"{_key_text(name)} = {show(value)}: must not contain NUL characters")
-
-
-def _physical_memory() -> int:
-    """Bytes of physical memory (0 when unknown)."""
-    try:
-        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
-        return 0
-
-
-def _check_count(key: str, count: float, what: str, per_item: int) -> None:
-    """``count`` items of ``per_item`` bytes must fit in memory (and 32-bit ids)."""
-    mem = _physical_memory()
-    if not math.isfinite(count) or count > MAX_PARTICLES:
-        raise InputError(f"{key}: gives ~{count:.3g} {what}, more than 2**31 - 1 (32-bit particle ids)")
-    if mem and count * per_item > mem:
-        raise InputError(f"{key}: gives ~{count:.3g} {what} (~{count * per_item / 2**30:.3g} GiB), more than "
-                         f"this machine's {mem / 2**30:.3g} GiB of memory holds")
-
-
-def _site_volume(fill: Any) -> float | None:
-    """m^3 per particle site of the ``[fill]`` options (None without them)."""
-    from .backends import FillerOptions
-
-    return float(fill.site_volume()) if isinstance(fill, FillerOptions) else None
-
-
-def _shape_volume(shape: Any) -> tuple[float, str] | None:
-    """(volume m^3, the key that sets it) of a shape table, without reading a mesh."""
-    if shape is None:
-        return None
-    if shape.scale_to_volume is not None:
-        return shape.scale_to_volume, f"shape.scale_to_volume = {shape.scale_to_volume:g} m^3"
-    if shape.scale_to_radius is not None:
-        return 4.0 / 3.0 * math.pi * shape.scale_to_radius**3, f"shape.scale_to_radius = {shape.scale_to_radius:g} m"
-    if shape.kind == "sphere" and shape.radius is not None:
-        return 4.0 / 3.0 * math.pi * shape.radius**3, f"shape.radius = {shape.radius:g} m"
-    if shape.kind == "ellipsoid" and shape.semi_axes is not None:
-        return (4.0 / 3.0 * math.pi * math.prod(shape.semi_axes),
-                f"shape.semi_axes = {[float(f'{a:.4g}') for a in shape.semi_axes]} m")
-    return None
-
-
-def particle_estimate(options: Mapping[str, Any], shape_volume: float | None = None) -> tuple[float, float] | None:
-    """(target, projectile) particle counts expected from the shape volume (or ``shape_volume``,
-    m^3), the bulk porosity and the lattice site volume; None when unknown."""
-    v_site = _site_volume(options.get("fill"))
-    if v_site is None:
-        return None
-    vol = shape_volume if shape_volume is not None else (_shape_volume(options.get("shape")) or (None,))[0]
-    porosity = float(options["fill"].expected_porosity())
-    porosity = porosity if 0.0 <= porosity < 1.0 else 0.0
-    imp = options.get("impact")
-    n_t = vol * (1.0 - porosity) / v_site if vol is not None else 0.0
-    n_p = 4.0 / 3.0 * math.pi * imp.radius**3 / v_site if imp is not None else 0.0
-    return n_t, n_p
-
-
-def _check_sizes(options: Mapping[str, Any], material: Material, shape_volume: float | None = None) -> None:
-    """Plausibility of sizes and counts: particles from volume / dx^3 within memory,
-    pebble and sample counts, a projectile of at least one lattice spacing, the material's
-    sound speed below c. ``shape_volume``: the volume of a mesh shape once read (m^3)."""
-    from .options import C_LIGHT
-
-    c = material.longitudinal_wave_speed
-    if not (math.isfinite(c) and c < C_LIGHT):
-        raise InputError(f"material: sound speed sqrt((K + 4 G / 3) / rho0) = {c:.3g} m/s must be below "
-                         "the speed of light c = 299792458 m/s")
-    peb = options.get("pebbles")
-    if peb is not None:
-        _check_count(f"pebbles.n = {peb.n}", peb.n, "pebbles", BYTES_PER_PEBBLE)
-    ex = options.get("excise")
-    if ex is not None:
-        _check_count(f"excise.n_estimate = {ex.n_estimate}", ex.n_estimate, "sample points", BYTES_PER_SAMPLE)
-    counts = particle_estimate(options, shape_volume)
-    if counts is None:
-        return
-    fill, imp = options["fill"], options.get("impact")
-    n_t, n_p = counts
-    shape = options.get("shape")
-    if shape_volume is not None:
-        source = f"shape.path volume {shape_volume:.4g} m^3"
-    else:
-        source = (_shape_volume(shape) or (0, ""))[1]
-    if n_t and source:
-        _check_count(f"fill.dx = {fill.dx:g} m with {source}", n_t + n_p,
-                     "particles (shape volume x (1 - bulk_porosity) / dx^3 + projectile)", BYTES_PER_PARTICLE)
-    if imp is not None:
-        _check_count(f"impact.radius = {imp.radius:g} m with fill.dx = {fill.dx:g} m", n_p,
-                     "projectile particles", BYTES_PER_PARTICLE)
-        if imp.radius < fill.dx:
-            raise InputError(f"impact.radius = {imp.radius:g} m: must be >= the lattice spacing fill.dx = "
-                             f"{fill.dx:g} m (a projectile of at least a few particles)")
-
-
-def _check_mesh_path(shape: Any, base_dir: Path) -> None:
-    """A mesh path must name a readable file of a known format (read by :func:`check`)."""
-    path = getattr(shape, "path", None)
-    if not path:
-        return
-    mesh = Path(path)
-    mesh = mesh if mesh.is_absolute() else Path(base_dir) / mesh
-    if len(str(mesh)) > 4000 or any(len(part) > 255 for part in mesh.parts):
-        raise InputError(f"shape.path = {show(path)}: path too long (at most 255 characters per name)")
-    try:
-        is_file = mesh.is_file()
-        is_dir = not is_file and mesh.is_dir()
-    except OSError as e:
-        raise InputError(f"shape.path = {show(path)}: cannot be read ({e.strerror})") from None
-    if is_dir:
-        raise InputError(f"shape.path = {show(path)}: is a folder, not a mesh file")
-    if not is_file:
-        raise InputError(f"shape.path = {show(path)}: no such file (looked for {show(str(mesh))})")
-    ext = "".join(mesh.suffixes[-1:]).lower()
-    known = (".obj", ".tab", ".txt", ".dat", ".plt", ".ply", ".stl", ".off", ".glb", ".gltf")
-    if ext not in known:
-        raise InputError(f"shape.path = {show(path)}: unknown mesh format {ext or '(no extension)'!r}; "
-                         "use .obj, .tab, .txt (nv nf), .ply or .stl")
 
 
 def parse(data: Mapping[str, Any], *, base_dir: str | Path = ".", text: str = "", name: str = "run",
@@ -435,20 +197,6 @@ def _check_edits(edits: Any) -> None:
             raise InputError(f"shape.edits[{i}].type = {show(e['type'])}: must be 'crater_fill' or 'level'")
 
 
-def _runnable(absent: Mapping[str, str], off: Any = ()) -> tuple[tuple[str, ...], dict[str, str]]:
-    """(stages that can run, {first stage that cannot: why}); optional stages that are ``off``
-    (their table left out) are not listed."""
-    can: list[str] = []
-    for stage in STAGES:
-        if stage in off:
-            continue
-        gone = [t for t in STAGE_TABLES.get(stage, (stage,)) if t in absent]
-        if gone:
-            return tuple(can), {stage: f"the run file has no [{gone[0]}] table ({absent[gone[0]]})"}
-        can.append(stage)
-    return tuple(can), {}
-
-
 _MATERIAL_STRINGS = ("name", "eos", "strength")
 
 
@@ -470,71 +218,6 @@ def _material(table: Mapping[str, Any] | None) -> Material:
     return material
 
 
-def _path_text(p: Path) -> str:
-    text = str(p)
-    return text if len(text) <= 80 else "..." + text[-77:]
-
-
-def _key_at(text: str, lineno: int) -> str:
-    """The dotted key assigned on line ``lineno`` (1-based) of TOML ``text``, '' if none."""
-    table = ""
-    for i, line in enumerate(text.splitlines()[:lineno], start=1):
-        m = re.match(r"\s*\[+\s*([\w.\-\"' ]+?)\s*\]+", line)
-        if m and "=" not in line.split("]")[0]:
-            table = m.group(1).replace('"', "").replace("'", "").replace(" ", "")
-        elif i == lineno:
-            k = re.match(r"\s*([\w.\-]+)\s*=", line)
-            if k:
-                return _key_text(f"{table}.{k.group(1)}" if table else k.group(1))
-            return _key_text(f"[{table}]") if table else ""
-    return ""
-
-
-def read_toml(path: str | Path, what: str = "run file") -> tuple[str, dict]:
-    """(text, data) of a TOML file; a missing, non-text or broken file is an InputError.
-    UTF-8 with or without a byte-order mark; messages name the line and its key."""
-    p = Path(path)
-    name = _path_text(p)
-    try:
-        if not p.exists():
-            raise InputError(f"{name}: {what} not found")
-        if p.is_dir():
-            raise InputError(f"{name}: is a directory, not a {what}")
-        if p.stat().st_size > MAX_FILE_BYTES:
-            raise InputError(f"{name}: {p.stat().st_size} bytes; a {what} has at most {MAX_FILE_BYTES}")
-        raw = p.read_bytes()
-    except OSError as e:
-        raise InputError(f"{name}: cannot read the {what} ({e.strerror or e})") from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        line = raw[: e.start].count(b"\n") + 1
-        key = _key_at(raw[: e.start].decode("utf-8", "replace") + "\n", line)
-        raise InputError(f"{name}: line {line}{' (' + key + ')' if key else ''}: not UTF-8 text "
-                         f"(byte 0x{raw[e.start]:02x} at offset {e.start})") from None
-    if "\0" in text:
-        line = text[: text.index("\0")].count("\n") + 1
-        raise InputError(f"{name}: line {line}: NUL character; a {what} is UTF-8 text")
-    try:
-        return text, tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        m = re.search(r"line (\d+)", str(e))
-        key = _key_at(text, int(m.group(1))) if m else ""
-        raise InputError(f"{name}: broken TOML{' at ' + key if key else ''}: {e}") from None
-    except RecursionError:
-        line = max(range(len(text.splitlines()) or 1),
-                   key=lambda i: sum(map((text.splitlines() or [""])[i].count, "[{"))) + 1
-        key = _key_at(text, line)
-        raise InputError(f"{name}: line {line}{' (' + key + ')' if key else ''}: nested deeper than "
-                         f"{MAX_DEPTH} tables/lists") from None
-    except ValueError as e:  # an integer of more than 4300 digits
-        m = re.search(r"\d{4300,}", text)
-        line = text[: m.start()].count("\n") + 1 if m else 0
-        key = _key_at(text, line) if line else ""
-        raise InputError(f"{name}: line {line}{' (' + key + ')' if key else ''}: an integer of more than "
-                         f"4300 digits (must be a 64-bit integer, |n| < 2**63): {str(e).split(':')[0]}") from None
-
-
 def load(path: str | Path, overrides: Mapping[str, Any] | None = None, *, static: bool = True,
          **kw: Any) -> RunConfig:
     """Read and validate a run file. ``overrides``: {"impact.speed": 3000.0, ...};
@@ -547,149 +230,3 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None, *, static
     if static:
         check(cfg)
     return cfg
-
-
-_DOTTED = re.compile(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*")
-
-
-def apply_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict:
-    """Copy of ``data`` with dotted keys set (``{"impact.radius": 4.0}``)."""
-    if not overrides:
-        return dict(data)
-    check_values(data)
-    out = copy.deepcopy(dict(data))
-    for dotted, value in overrides.items():
-        if not isinstance(dotted, str) or not _DOTTED.fullmatch(dotted):
-            raise InputError(f"override {show(dotted)}: must be a dotted run-file key such as impact.speed")
-        check_values(value, dotted)
-        parts = dotted.split(".")
-        d = out
-        for p in parts[:-1]:
-            d = d.setdefault(p, {})
-            if not isinstance(d, dict):
-                raise InputError(f"{dotted}: cannot override inside a non-table")
-        d[parts[-1]] = value
-    return out
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` of ``--set``: VALUE read as a TOML value (``3e3``, ``true``, ``[1, 0, 0]``,
-    ``"x"``), else taken as a string."""
-    key, sep, value = str(text).partition("=")
-    key = key.strip()
-    if not sep or not _DOTTED.fullmatch(key):
-        raise InputError(f"--set {show(text)}: must be KEY=VALUE with a dotted run-file key (impact.speed=3000)")
-    value = value.strip()
-    try:
-        parsed = tomllib.loads(f"v = {value}")["v"] if "\n" not in value else value
-    except tomllib.TOMLDecodeError:
-        parsed = value
-    except (ValueError, RecursionError):  # an integer of > 4300 digits, nesting beyond the parser
-        raise InputError(f"--set {key}: value {show(value)} is an integer of more than 4300 digits or nested "
-                         f"deeper than {MAX_DEPTH} lists/tables") from None
-    return key, parsed
-
-
-def check(cfg: RunConfig) -> tuple[str, ...]:
-    """What a run would refuse before computing anything, beyond :func:`parse`: the shape
-    (the mesh file is read, edits applied) with its particle count, the archive path and the
-    analysis gravity backend (the ``[campaign]`` table: :func:`rubblebridge.analysis.campaign.check_campaign`).
-    Returns cfg.stages."""
-    opts = cfg.options
-    check_archive_path(opts["output"].path or cfg.archive_path(), "output.path" if opts["output"].path else "name")
-    if "analysis" in opts:
-        name = opts["analysis"].gravity_backend
-        if name != "none":
-            from .plugins import get_registry
-
-            reg = get_registry()
-            avail = [i.name for i in reg.infos("gravity") if i.available]
-            if name not in avail and not (name == "kdtree" and "direct" in avail):
-                raise InputError(f"analysis.gravity_backend = {show(name)}: must be an installed gravity "
-                                 f"backend or 'none'; installed: {', '.join(avail) or '(none)'}")
-    shape_opts = opts.get("shape")
-    volume = None
-    if shape_opts is not None and (shape_opts.kind == "mesh" or shape_opts.edits) and "excise" in cfg.stages:
-        volume = float(_load_shape(shape_opts, cfg.base_dir).volume)
-        _check_sizes(opts, cfg.material, shape_volume=volume)
-    _check_backends(cfg)
-    _check_disk(cfg, volume)
-    return cfg.stages
-
-
-#: archive bytes per particle and snapshot (positions, velocities, damage, strain, ... as float64)
-BYTES_PER_SNAPSHOT_PARTICLE = 128
-
-
-def _check_disk(cfg: RunConfig, shape_volume: float | None) -> None:
-    """The trajectory, (n_snapshots + 1) x particles, must fit on the archive's disk."""
-    solver = cfg.options.get("solver")
-    n_snap = getattr(solver, "n_snapshots", None)
-    counts = particle_estimate(cfg.options, shape_volume)
-    if not isinstance(n_snap, int) or counts is None or "impact" not in cfg.stages:
-        return
-    need = (n_snap + 1) * sum(counts) * BYTES_PER_SNAPSHOT_PARTICLE
-    import shutil
-
-    where = next((q for q in Path(cfg.archive_path()).absolute().parents if q.is_dir()), None)
-    try:
-        free = shutil.disk_usage(where).free if where is not None else 0
-    except OSError:
-        return
-    if free and need > free:
-        raise InputError(f"solver.n_snapshots = {n_snap}: the trajectory of ~{sum(counts):.3g} particles needs "
-                         f"~{need / 2**30:.3g} GiB, more than the {free / 2**30:.3g} GiB free at {show(str(where))}")
-
-
-def _check_backends(cfg: RunConfig) -> None:
-    """Each backend of a stage that can run accepts its options (its constructor's own checks)."""
-    from .plugins import get_registry
-
-    stage_of = {"aggregate": "aggregate", "fill": "fill", "solver": "impact", "gravity": "impact"}
-    for section, role in BACKEND_SECTIONS.items():
-        name = cfg.backends.get(section)
-        if name is None or section not in cfg.options or stage_of.get(section, section) not in cfg.stages:
-            continue
-        try:
-            get_registry().get(role, name, where=section)(cfg.options[section])
-        except InputError as e:
-            msg = str(e)
-            if msg.startswith(f"{role}."):   # "filler.profile = ..." -> "fill.profile = ..."
-                msg = section + msg[len(role):]
-            raise InputError(msg if re.match(rf"{section}\b", msg) else f"{section}: {msg}") from None
-
-
-def check_archive_path(path: str | Path, key: str = "output.path") -> None:
-    """An archive path must name a file (not ``/``, not an existing folder) in a folder."""
-    text = str(path)
-    shown = show(text)
-    if text.strip() in ("", "/", ".", "..") or text.endswith(("/", os.sep)):
-        raise InputError(f"{key} = {shown}: must name an archive file, not a folder")
-    out = Path(text)
-    if len(text) > 4000 or any(len(part) > 255 for part in out.parts):
-        raise InputError(f"{key} = {shown}: too long (at most 255 characters per name)")
-    try:
-        if out.is_dir():
-            raise InputError(f"{key} = {shown}: is an existing folder; must name an archive file")
-        parent = next((q for q in out.absolute().parents if q.exists()), None)
-        if parent is not None and not parent.is_dir():
-            raise InputError(f"{key} = {shown}: {show(str(parent))} is a file, not a folder")
-    except OSError as e:
-        raise InputError(f"{key} = {shown}: {e.strerror or e}") from None
-
-
-def _load_shape(opts: Any, base_dir: Path):
-    """The shape of a run (mesh read, edits applied); any failure is an InputError naming shape.path."""
-    from .shapes import load_shape
-
-    try:
-        return load_shape(opts, base_dir)
-    except InputError as e:
-        msg = str(e)
-        for p in sorted({str(opts.path), str(Path(base_dir) / str(opts.path))}, key=len, reverse=True):
-            if msg.startswith(p + ": "):  # the reader names the file: say it once, as the key
-                msg = msg[len(p) + 2:]
-        raise InputError(msg if msg.startswith("shape") else f"shape.path = {show(opts.path)}: {msg}") from None
-    except (OSError, ValueError, TypeError, IndexError, KeyError, MemoryError) as e:
-        raise InputError(f"shape.path = {show(opts.path)}: not a readable mesh ({type(e).__name__}: "
-                         f"{show(str(e), 100)})") from None

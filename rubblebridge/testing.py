@@ -25,8 +25,9 @@ import numpy as np
 import pytest
 
 import rubblebridge
-from rubblebridge.backends import StageContext
+from rubblebridge.backends import GravityOptions, StageContext
 from rubblebridge.errors import InputError
+from rubblebridge.physics.gravity import direct_sum
 from rubblebridge.model import (Aggregate, Body, ImpactSetup, OLIVINE, PROJECTILE, PebbleSet, Snapshot,
                                 SolverResult, TARGET)
 from rubblebridge.reaccumulate import HandOff, Reaccumulation, bound_to_largest
@@ -92,7 +93,7 @@ class GravityConformance(_Base):
     def test_against_direct(self):
         x, m = self._particles(self.n)
         acc, pot = self.make().compute(x, m)
-        ref_a, ref_p = rubblebridge.backend("gravity", "direct").compute(x, m)
+        ref_a, ref_p = direct_sum(x, m, GravityOptions().softening, GravityOptions().G)  # exact, numpy
         err = np.linalg.norm(acc - ref_a, axis=1) / np.linalg.norm(ref_a, axis=1)
         assert np.percentile(err, 99) <= self.rtol
         perr = np.abs(pot - ref_p) / np.abs(ref_p)

@@ -238,3 +238,38 @@ def test_a_shipped_plugin_that_fails_to_import_is_reported(monkeypatch):
     reg = build_registry(autoload=False)
     assert "ModuleNotFoundError" in reg.broken_plugins["rubblebridge_no_such_plugin_xyz"]
     assert reg.default("gravity") == "kdtree"       # the others still load
+
+
+def test_escape_diagnostic_gravity_is_the_default_else_the_exact_sum(monkeypatch):
+    from rubblebridge.analysis.escape import ExactDirectSum, gravity_backend
+    from rubblebridge.backends import G_SI
+    from rubblebridge.errors import BackendNotFound
+
+    assert gravity_backend().name == "kdtree" and gravity_backend("direct").name == "direct"
+    with pytest.raises(BackendNotFound, match="gravity.backend = 'nope'"):
+        gravity_backend("nope")
+    reg = build_registry()
+    for info in reg.infos("gravity"):
+        monkeypatch.setattr(info.cls, "default_priority", None)
+    monkeypatch.setattr(plugins, "_registry", reg)
+    # no default: an available exact backend (the shipped direct sum), as 'kdtree' fell back to 'direct'
+    exact = [i.name for i in reg.infos("gravity") if i.available and getattr(i.cls, "exact", False)]
+    assert gravity_backend().name == exact[0]
+    for info in reg.infos("gravity"):
+        monkeypatch.setattr(info.cls, "exact", False, raising=False)
+    g = gravity_backend(G=2 * G_SI)
+    assert isinstance(g, ExactDirectSum)
+    import numpy as np
+
+    acc, pot = g.compute(np.array([[0.0, 0, 0], [10.0, 0, 0]]), np.array([1e9, 3e9]))
+    # softening 1e-9 m^2 against r^2 = 100 m^2: 1e-11 relative
+    np.testing.assert_allclose(acc[:, 0], [2 * G_SI * 3e9 / 100, -2 * G_SI * 1e9 / 100], rtol=1e-10)
+    np.testing.assert_allclose(pot, [-2 * G_SI * 3e9 / 10, -2 * G_SI * 1e9 / 10], rtol=1e-10)
+    # a run file may name it "default" (also without any default backend) but no unknown backend
+    data = tomllib.loads((ROOT / "inputs" / "quickstart.toml").read_text())
+    data.setdefault("analysis", {})["gravity_backend"] = "default"
+    runfile.check(runfile.parse(data, base_dir=ROOT / "inputs"))
+    data["analysis"]["gravity_backend"] = "kdtree-typo"
+    with pytest.raises(InputError, match=r"^analysis.gravity_backend = 'kdtree-typo': must be an installed gravity "
+                                         r"backend or 'none'; installed: .*kdtree.*; or 'default'"):
+        runfile.check(runfile.parse(data, base_dir=ROOT / "inputs"))

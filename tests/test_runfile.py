@@ -241,7 +241,9 @@ def test_particle_count_against_memory(monkeypatch):
     ~46 MiB at 2 KiB each, refused on a machine of 32 MiB, accepted here."""
     d = _with(excise__n_estimate=1000)
     parse(d)
-    monkeypatch.setattr(runfile, "_physical_memory", lambda: 32 * 2**20)
+    from rubblebridge import runfile_checks
+
+    monkeypatch.setattr(runfile_checks, "_physical_memory", lambda: 32 * 2**20)
     with pytest.raises(InputError, match=r"^fill\.dx = 1\.5 m with shape\.radius = 30 m: gives ~2\.\d+e\+04 "
                                          r"particles .* more than this machine's 0\.0312 GiB"):
         parse(d)

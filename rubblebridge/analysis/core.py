@@ -56,9 +56,10 @@ class AnalysisOptions(Options):
                                   doc="particles with damage >= this belong to no fragment")
     damage_proxy: str = opt("damage", choices=DAMAGE_PROXIES,
                             doc="'damage': the engine's damage field as given; 'geometry': ignore damage")
-    gravity_backend: str = opt("kdtree", doc="gravity backend of the per-particle escape diagnostic ('kdtree' "
-                                              "falls back to 'direct'; 'none' skips it; per-fragment binding "
-                                              "needs none)")
+    gravity_backend: str = opt("default", doc="gravity backend of the per-particle escape diagnostic: "
+                                               "'default' = the gravity role's default (the exact direct sum "
+                                               "when none is available), a backend name, or 'none' to skip it; "
+                                               "per-fragment binding needs none")
     band_displacement: tuple[float, float] = opt((0.1, 1.0), ge=0.0, length=2, unit="h",
                                                  doc="displacement range [lo, hi) of crack-like bands")
     band_min_particles: int = opt(10, ge=2, doc="smallest band reported")

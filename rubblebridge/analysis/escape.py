@@ -15,8 +15,10 @@ Per particle (:func:`classify`, a diagnostic only: it counts the intact
 remnant's elastic ringing as escaping): particle i is *unbound* when its speed relative to a reference velocity (the
 largest remnant's centre-of-mass velocity) exceeds the local escape speed
 ``sqrt(2 |Phi_i|)``, with Phi_i the specific potential (J/kg) at i due to all
-other particles, from a gravity backend (``rubblebridge.backend("gravity", name)``:
-``kdtree`` by default, ``direct`` when the tree is not installed). SI units.
+other particles, from a gravity backend (:func:`gravity_backend`: by default the gravity
+role's default backend, the available one with the highest ``default_priority``; else an
+available backend declaring ``exact = True``; else the host's exact direct sum
+:func:`rubblebridge.physics.gravity.direct_sum`). SI units.
 """
 
 from __future__ import annotations
@@ -26,8 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..backends import G_SI
-from ..errors import BackendNotFound, BackendUnavailable
+from ..backends import G_SI, GravityBackend, GravityOptions, check_particles
 
 log = logging.getLogger("rubblebridge.analysis.escape")
 
@@ -49,17 +50,45 @@ def specific_binding_energy_erg_per_g(mass: float, radius: float, G: float = G_S
     return specific_binding_energy_J_per_kg(mass, radius, G) * ERG_PER_G_PER_J_PER_KG
 
 
-def gravity_backend(name: str = "kdtree", G: float = G_SI):
-    """A configured gravity backend; ``kdtree`` falls back to ``direct`` when unavailable."""
-    import rubblebridge
+#: ``gravity_backend`` name of the gravity role's default backend
+DEFAULT = "default"
 
-    try:
-        return rubblebridge.backend("gravity", name, G=G)
-    except (BackendNotFound, BackendUnavailable):
-        if name != "kdtree":
-            raise
-        log.warning("gravity backend 'kdtree' not available; using 'direct' (O(N^2)) for escape speeds")
-        return rubblebridge.backend("gravity", "direct", G=G)
+
+class ExactDirectSum(GravityBackend):
+    """The host's exact O(N^2) sum (numpy, :func:`rubblebridge.physics.gravity.direct_sum`): the
+    escape diagnostic's gravity when no default or exact gravity backend is available. Not registered."""
+
+    name = "exact direct sum (host)"
+    exact = True
+    Options = GravityOptions
+
+    def compute(self, positions, masses):
+        from ..physics.gravity import direct_sum
+
+        x, m = check_particles(positions, masses)
+        return direct_sum(x, m, self.options.softening, self.options.G)
+
+
+def gravity_backend(name: str = DEFAULT, G: float = G_SI):
+    """A configured gravity backend: ``name``, or for ``"default"`` the gravity role's default
+    (the available backend with the highest ``default_priority``), else the first available one
+    declaring ``exact = True``, else :class:`ExactDirectSum`. An unknown or unavailable ``name``
+    raises BackendNotFound / BackendUnavailable."""
+    from ..plugins import get_registry
+
+    reg = get_registry()
+    if name == DEFAULT:
+        avail = [i for i in reg.infos("gravity") if i.available]
+        name = reg.default("gravity")
+        if name not in [i.name for i in avail]:
+            exact = [i.name for i in avail if getattr(i.cls, "exact", False)]
+            log.warning("no default gravity backend available; using the exact direct sum %s (O(N^2)) for "
+                        "escape speeds", repr(exact[0]) if exact else "of the host")
+            if not exact:
+                return ExactDirectSum(G=G)
+            name = exact[0]
+    cls = reg.get("gravity", name)
+    return cls(cls.Options.from_mapping({"G": G}, where="gravity"))
 
 
 @dataclass(frozen=True)
