@@ -49,8 +49,8 @@ def _energy(prob, setup, snaps, res):
 
 
 def test_broken_bond_energy_closes_the_budget(conservation_run):
-    """KE + PE + E_broken is conserved to the problem's 3e-3 (measured 3.3e-4); bonds did break
-    (measured 10372 bonds, E_broken 19 % of the initial energy)."""
+    """KE + PE + E_broken is conserved to the problem's 3e-3 (measured 4.1e-4); bonds did break
+    (measured 13265 bonds, E_broken 21 % of the initial energy; lattice micromodulus)."""
     prob, setup, snaps, res = conservation_run
     ts = res.timeseries
     e0 = ts["e_tot_J"][0]
@@ -61,8 +61,8 @@ def test_broken_bond_energy_closes_the_budget(conservation_run):
 
 
 def test_budget_fails_without_the_broken_bond_energy(conservation_run):
-    """Broken on purpose: the energy of broken bonds left out (19 % lost), or only the energy
-    stored in them at the break counted (1.8 %: their last force's half kick is missing)."""
+    """Broken on purpose: the energy of broken bonds left out (21 % lost), or only the energy
+    stored in them at the break counted (2.0 %: their last force's half kick is missing)."""
     prob, setup, snaps, res = conservation_run
     ts = dict(res.timeseries)
     none = dict(ts)
@@ -107,7 +107,7 @@ from mpi4py import MPI
 from rubblebridge.verify import get_problem
 p = get_problem("conservation")
 s, o, g = p.setup("lammps-peri")
-snaps, res = p.solve("lammps-peri", s, o, g, Path(tempfile.mkdtemp()))
+snaps, res = p.solve("lammps-peri", s, {{**o, "micromodulus": "continuum"}}, g, Path(tempfile.mkdtemp()))
 recs = {{r.quantity: r for r in p.evaluate(snaps, res, s)}}
 if MPI.COMM_WORLD.Get_rank() == 0:
     Path({out!r}).write_text(json.dumps({{"e": list(res.timeseries["e_fracture_J"]),
@@ -119,10 +119,16 @@ if MPI.COMM_WORLD.Get_rank() == 0:
 @pytest.mark.slow
 def test_two_ranks_count_each_bond_once(tmp_path, conservation_run):
     """mpirun -np 2: the sum over ranks equals the serial tally (each bond once; measured
-    equal to 1e-15) and the budget closes."""
+    equal to 1e-15) and the budget closes. Both runs use micromodulus = "continuum": with the
+    lattice c the two runs agree to 2e-16 for four snapshots, then round-off in the order of
+    the force sums flips 2 of 13265 threshold breaks in pair peri/pmb itself (not the tally),
+    so the equality would test LAMMPS's dynamics, not the count."""
     import json
 
-    _, _, _, res = conservation_run
+    prob = get_problem("conservation")
+    setup, overrides, gravity = prob.setup("lammps-peri")
+    with tempfile.TemporaryDirectory() as d:
+        _, res = prob.solve("lammps-peri", setup, {**overrides, "micromodulus": "continuum"}, gravity, Path(d))
     out = tmp_path / "out.json"
     script = tmp_path / "run.py"
     script.write_text(_MPI_SCRIPT.format(out=str(out)))

@@ -6,8 +6,11 @@ list of approximations in words; the engine logs them as one warning.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from rubblebridge.errors import InputError
 from rubblebridge.model import Material
@@ -120,13 +123,100 @@ def tlsph(m: Material, o) -> Mapped:
     return Mapped(coeff, tuple(notes))
 
 
-def peri_s0(m: Material, o, delta: float) -> tuple[float, str]:
-    """Critical stretch and how it was obtained."""
+#: PMB micromodulus calibrations (``LammpsPeriOptions.micromodulus``)
+MICROMODULI = ("lattice", "continuum")
+#: longitudinal (uniaxial-strain) modulus of PMB in units of K: Poisson ratio 1/4, G = 3K/5
+PMB_M_OVER_K = 1.8
+
+
+@dataclass(frozen=True)
+class PmbLatticeSums:
+    """Sums over one site's PMB bond family on a perfect lattice, as LAMMPS forms it.
+
+    Lengths in units of the lattice spacing dx (hcp: nearest-neighbour distance).
+    Partners: sites with xi^2 <= delta^2 (``fix PERI_NEIGH``); lam: ``pair peri/pmb``'s
+    horizon volume scale, (delta + lc/2 - xi) / lc for |xi - delta| <= lc/2 with
+    lc = dx (``lattice sc dx``), else 1. With V the partners' volume (m^3):
+
+    * longitudinal (uniaxial-strain) modulus along x, M = C11 = c V dx ``modulus``,
+      ``modulus`` = (1/2) sum_j lam_j xi_j (xi_jx / xi_j)^4;
+    * fracture energy of a crack normal to x, G0 = c s0^2 V dx^2 ``fracture``,
+      ``fracture`` = (1/4) sum_j lam_j xi_j |xi_jx|
+      (continuum limits: V dx ``modulus`` -> pi delta^4 / 10, V dx^2 ``fracture`` -> pi delta^5 / 10).
+    """
+
+    lattice: str
+    horizon: float
+    n_partners: int
+    modulus: float
+    fracture: float
+
+
+def pmb_bond_family(lattice: str, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """(xi (n, 3), lam (n,)) of a site's PMB partners on a perfect ``lattice`` (units of dx)."""
+    from rubblebridge.lattice import check_lattice, row_spacings
+
+    check_lattice(lattice)
+    sx, sy, sz = row_spacings(1.0, lattice)
+    n = int(math.ceil(horizon / min(sx, sy, sz))) + 2
+    i, j, k = (a.ravel() for a in np.meshgrid(*(np.arange(-n, n + 1),) * 3, indexing="ij"))
+    if lattice == "cubic":
+        xi = np.stack([i, j, k], axis=1).astype(float)
+    else:  # site (0, 0, 0) at the origin: rubblebridge.lattice hcp positions
+        xi = np.stack([i + ((j + k) % 2) / 2.0, sy * (j + (k % 2) / 3.0), sz * k], axis=1)
+    r2 = np.einsum("ij,ij->i", xi, xi)
+    keep = (r2 > 0.0) & (r2 <= horizon * horizon)
+    xi = xi[keep]
+    r = np.sqrt(r2[keep])
+    lam = np.where(np.abs(r - horizon) <= 0.5, horizon + 0.5 - r, 1.0)   # lc = 1 (dx)
+    return xi, lam
+
+
+@functools.lru_cache(maxsize=32)
+def pmb_lattice_sums(lattice: str, horizon: float) -> PmbLatticeSums:
+    """The bond-family sums of :class:`PmbLatticeSums` (``horizon`` = delta / dx)."""
+    xi, lam = pmb_bond_family(lattice, float(horizon))
+    r = np.linalg.norm(xi, axis=1)
+    return PmbLatticeSums(lattice=lattice, horizon=float(horizon), n_partners=int(r.size),
+                          modulus=float(0.5 * np.sum(lam * r * (xi[:, 0] / r) ** 4)),
+                          fracture=float(0.25 * np.sum(lam * r * np.abs(xi[:, 0]))))
+
+
+def detect_lattice(position: np.ndarray, dx: float, sample: int = 20000) -> str | None:
+    """"cubic", "hcp" or None from the nearest-neighbour count: sites with other sites within
+    1.1 dx (m) have 6 of them on the simple cubic lattice and 12 on hcp (next shell at
+    sqrt 2 dx on both); the 90th percentile of the count over up to ``sample`` particles
+    (every k-th) decides, so that surface particles do not."""
+    from scipy.spatial import cKDTree
+
+    x = np.asarray(position, float)
+    if x.shape[0] < 2:
+        return None
+    tree = cKDTree(x)
+    q = x[:: max(1, x.shape[0] // sample)]
+    d, _ = tree.query(q, k=14, distance_upper_bound=1.1 * dx)
+    near = np.isfinite(d[:, 1:])
+    if np.any(d[:, 1:][near] < 0.9 * dx):
+        return None        # closer than the spacing: not a lattice of spacing dx
+    count = near.sum(axis=1)
+    p90 = float(np.percentile(count, 90))
+    return "cubic" if p90 == 6 else "hcp" if p90 == 12 else None
+
+
+def peri_s0(m: Material, o, delta: float, *, g0_per_s0sq: float | None = None) -> tuple[float, str]:
+    """Critical stretch and how it was obtained (``delta`` in m). PMB from a fracture energy
+    G0: ``g0_per_s0sq`` (J/m^2) = G0 / s0^2 of the lattice bond family, c V dx^2 S_G
+    (:class:`PmbLatticeSums`); None: the continuum relation G0 = pi c s0^2 delta^5 / 10 with
+    c = 18 K / (pi delta^4), s0 = sqrt(5 G0 / (9 K delta)). The strength estimate
+    s0 = Y_i0 / E and a given s0 do not depend on c."""
     K, G, E, _ = elastic_constants(m)
     if o.s0 is not None:
         return float(o.s0), "given"
     if o.fracture_energy is not None:
         G0 = o.fracture_energy
+        if o.pair_style == "pmb" and g0_per_s0sq is not None:
+            return (math.sqrt(G0 / g0_per_s0sq),
+                    f"PMB s0 = sqrt(G0 / (c V dx^2 S_G)) with the lattice bond family's S_G, G0 = {G0:g} J/m^2")
         if o.pair_style == "pmb":
             return math.sqrt(5.0 * G0 / (9.0 * K * delta)), f"PMB s0 = sqrt(5 G0 / (9 K delta)), G0 = {G0:g} J/m^2"
         den = (3.0 * G + (0.75 ** 4) * (K - 5.0 * G / 3.0)) * delta
@@ -134,17 +224,56 @@ def peri_s0(m: Material, o, delta: float) -> tuple[float, str]:
     return m.Y_i0 / E, f"s0 = Y_i0 / E = {m.Y_i0:.4g} / {E:.4g} (uniaxial tensile failure at Y_i0)"
 
 
-def peri(m: Material, o, dx: float) -> Mapped:
+def pmb_micromodulus(m: Material, o, dx: float, lattice: str | None = None,
+                     volume: float | None = None) -> tuple[float, PmbLatticeSums | None, str]:
+    """PMB micromodulus c (N m^-6), the lattice sums used (None: continuum) and
+    how c was obtained. ``micromodulus = "lattice"`` with a known ``lattice`` and partner
+    volume ``volume`` (m^3): c V dx S_M = 1.8 K, i.e. the longitudinal (uniaxial-strain)
+    modulus C11 of the discrete bond family along the lattice x axis (hcp: in the basal
+    plane) equals the continuum PMB value K + 4G/3 = 1.8 K (Poisson 1/4), so that
+    c_L = sqrt(C11 / rho) is the continuum wave speed. Otherwise c = 18 K / (pi delta^4)."""
+    K = elastic_constants(m)[0]
+    delta = o.horizon * dx
+    c_cont = 18.0 * K / (math.pi * delta ** 4)
+    if o.micromodulus == "continuum":
+        return c_cont, None, "c = 18 K / (pi delta^4) (continuum; option micromodulus = 'continuum')"
+    if lattice is None:
+        return c_cont, None, ("c = 18 K / (pi delta^4) (continuum: the particles are on neither a simple cubic "
+                              "nor an hcp lattice of spacing dx, so micromodulus = 'lattice' has no lattice sum)")
+    if volume is None:
+        from rubblebridge.lattice import site_volume
+        volume = site_volume(dx, lattice)
+    sums = pmb_lattice_sums(lattice, float(o.horizon))
+    c = PMB_M_OVER_K * K / (volume * dx * sums.modulus)
+    axis = "x" if lattice == "cubic" else "x (basal plane)"
+    return c, sums, (f"c = 1.8 K / (V dx S_M) = {c / c_cont:.4f} x 18 K / (pi delta^4): the {lattice} bond family "
+                     f"({sums.n_partners} partners, delta = {o.horizon:g} dx, LAMMPS's horizon volume scale) gives "
+                     f"the uniaxial-strain modulus C11 = 1.8 K along {axis} (micromodulus = 'lattice')")
+
+
+def peri(m: Material, o, dx: float, lattice: str | None = None, volume: float | None = None) -> Mapped:
+    """PERI pair_coeff for material ``m`` at spacing ``dx`` (m); PMB with ``micromodulus =
+    "lattice"`` needs the particles' ``lattice`` ("cubic"/"hcp", see :func:`detect_lattice`)
+    and partner volume ``volume`` (m^3; default the site volume)."""
     K, G, _, _ = elastic_constants(m)
     delta = o.horizon * dx
-    s0, how = peri_s0(m, o, delta)
-    notes = [f"{m.name}: PERI critical stretch {s0:.4g} ({how})",
-             f"{m.name}: EOS {m.eos} and strength {m.strength} -> linear peridynamic solid (no EOS, no plasticity, "
-             "no pressure-dependent strength); damage = fraction of broken bonds"]
+    notes = []
     if o.pair_style == "pmb":
-        c = 18.0 * K / (math.pi * delta ** 4)
-        notes.append(f"{m.name}: PMB is bond-based: Poisson ratio fixed at 1/4, micromodulus c = 18 K / (pi delta^4) "
-                     f"from K = {K:.4g} Pa (shear modulus not used)")
+        c, sums, how_c = pmb_micromodulus(m, o, dx, lattice, volume)
+        g0 = None
+        if sums is not None:
+            from rubblebridge.lattice import site_volume
+            V = site_volume(dx, lattice) if volume is None else volume
+            g0 = c * V * dx * dx * sums.fracture
+        s0, how = peri_s0(m, o, delta, g0_per_s0sq=g0)
+    else:
+        s0, how = peri_s0(m, o, delta)
+    notes += [f"{m.name}: PERI critical stretch {s0:.4g} ({how})",
+              f"{m.name}: EOS {m.eos} and strength {m.strength} -> linear peridynamic solid (no EOS, no plasticity, "
+              "no pressure-dependent strength); damage = fraction of broken bonds"]
+    if o.pair_style == "pmb":
+        notes.append(f"{m.name}: PMB is bond-based: Poisson ratio fixed at 1/4, micromodulus {how_c}, "
+                     f"K = {K:.4g} Pa (shear modulus not used)")
         coeff = f"{c!r} {delta!r} {s0!r} {o.alpha!r}"
     else:
         coeff = f"{K!r} {G!r} {delta!r} {s0!r} {o.alpha!r}"

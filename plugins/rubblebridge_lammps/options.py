@@ -75,10 +75,17 @@ class LammpsPeriOptions(LammpsCommonOptions):
     else from ``fracture_energy`` G0 (PMB s0 = sqrt(5 G0 / (9 K delta)), LPS
     s0 = sqrt(G0 / ((3 G + (3/4)^4 (K - 5 G / 3)) delta))); else the
     strength estimate s0 = Y_i0 / E. The step is dt = cfl * dx / c_L
-    (c_L = longitudinal wave speed) and fixed.
+    (c_L = longitudinal wave speed) and fixed. PMB micromodulus c: ``micromodulus``
+    (see MAPPING.md); with "lattice" the G0 route sums the same bond family.
     """
 
     pair_style: str = opt("pmb", choices=("pmb", "lps"), doc="PERI pair style")
+    micromodulus: str = opt("lattice", choices=("lattice", "continuum"),
+                            doc="PMB micromodulus c: 'lattice' = c such that the discrete bond family of the "
+                                "particles' lattice (simple cubic or hcp, detected from the positions) has the "
+                                "uniaxial-strain modulus C11 = 1.8 K of continuum PMB, so the longitudinal wave "
+                                "speed is right (continuum c if neither lattice is found); 'continuum' = "
+                                "18 K / (pi delta^4) (sc, delta = 3.015 dx: C11 0.854 of 1.8 K, c_L 7.6 % low)")
     horizon: float = opt(3.015, gt=1.0, le=6.0, doc="horizon delta in units of the lattice spacing dx")
     s0: float | None = opt(None, gt=0.0, doc="critical stretch (overrides the derived value)")
     fracture_energy: float | None = opt(None, gt=0.0, doc="fracture energy G0 for s0", unit="J m^-2")

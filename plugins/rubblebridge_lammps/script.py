@@ -83,11 +83,15 @@ def make_layout(setup: ImpactSetup, engine: str, options) -> Layout:
     notes: list[str] = []
     coeffs: list[str] = []
     mapped = {}
+    lattice = volume = None
+    if engine == "peri" and pair == "pmb" and options.micromodulus == "lattice":
+        lattice = mat.detect_lattice(b.position, b.spacing)   # the PMB bond family's lattice sums
+        volume = float(np.median(b.volume))                     # vfrac of the partners
     for k, m in enumerate(setup.materials):
         if engine == "smd":
             mapped[k] = mat.ulsph(m, options) if pair == "ulsph" else mat.tlsph(m, options)
         else:
-            mapped[k] = mat.peri(m, options, b.spacing)
+            mapped[k] = mat.peri(m, options, b.spacing, lattice, volume)
         for nt in mapped[k].notes:
             if nt not in notes:
                 notes.append(nt)
