@@ -179,9 +179,11 @@ from mpi4py import MPI
 
 
 class Recording(KDTreeGravity):   # kdtree without reuse: each call is a fresh build, recorded
+    seen = []
+
     def evaluate(self, positions, masses, t=None, targets=None):
         acc, pot = super().evaluate(positions, masses, t, targets)
-        self.seen = (np.array(positions), np.array(masses), targets, acc, pot)
+        self.seen.append((np.array(positions), np.array(masses), targets, acc, pot))
         return acc, pot
 
 
@@ -193,7 +195,10 @@ ctx = StageContext(workdir=Path({wd!r}), seed=0, resume=False, progress=False, l
 g = Recording(Recording.Options(t_ramp=0.0, reuse={reuse}))
 opts = {{"t_end": 1.0, "n_snapshots": 1, "max_steps": 60, "gravity_refresh_steps": 7}}
 r = cls(cls.Options.from_mapping(opts, where="solver")).run(setup, g, ctx)
-parts = MPI.COMM_WORLD.gather(g.seen, root=0)
+# the last full evaluation (every rank its own atoms; the partial ones evaluate a few)
+sizes = np.sum(MPI.COMM_WORLD.allgather([len(c[2]) for c in g.seen]), axis=0)
+last = int(np.flatnonzero(sizes == setup.body.n)[-1])
+parts = MPI.COMM_WORLD.gather(g.seen[last], root=0)
 if MPI.COMM_WORLD.Get_rank() == 0:
     s = snaps[-1]
     x, m = parts[0][0], parts[0][1]
@@ -255,6 +260,101 @@ def test_gravity_refresh_against_every_step(tmp_path):
         err = np.abs(sb.gravity_acceleration - exact).max() / np.abs(exact).max()
         assert err < 1e-3
         assert np.abs(sa.position - sb.position).max() < 1e-6 * 10.0
+
+
+def test_near_field_update_equals_the_pair_difference():
+    """_near.near_delta: the change of the pair terms within rc now or at t_ref, against a brute
+    force double loop; the pairs that were within rc only at t_ref count (without them the
+    answer is off)."""
+    from rubblebridge_lammps import _near
+
+    rng = np.random.default_rng(5)
+    xr = rng.uniform(0.0, 6.0, (400, 3))
+    xn = xr + rng.normal(0.0, 0.05, xr.shape)
+    xn[7] += (1.2, 0.0, 0.0)   # leaves its old neighbours
+    m = rng.uniform(1.0, 2.0, 400)
+    rc, zeta = 1.0, 1e-6
+    tg = np.array([7, 3, 250])
+
+    def terms(x, i, js):
+        dx = x[js] - x[i]
+        r2 = np.sum(dx * dx, 1) + zeta
+        return (m[js, None] * dx / r2[:, None] ** 1.5).sum(0), -(m[js] / np.sqrt(r2)).sum()
+
+    da, dp = _near.near_delta(tg, xn, xr, m, zeta, rc, _near.spatial_hash(xn, rc), _near.spatial_hash(xr, rc))
+    for k, i in enumerate(tg):
+        near_now = np.linalg.norm(xn - xn[i], axis=1) < rc
+        near_ref = np.linalg.norm(xr - xr[i], axis=1) < rc
+        js = np.flatnonzero((near_now | near_ref) & (np.arange(400) != i))
+        an, pn = terms(xn, i, js)
+        ar, pr = terms(xr, i, js)
+        np.testing.assert_allclose(da[k], an - ar, rtol=1e-12, atol=1e-12 * np.abs(an).max())
+        assert dp[k] == pytest.approx(pn - pr, rel=1e-12)
+        if i == 7:   # broken on purpose: the neighbours of now only
+            js_now = np.flatnonzero(near_now & (np.arange(400) != i))
+            wrong = terms(xn, i, js_now)[0] - terms(xr, i, js_now)[0]
+            assert np.abs(wrong - da[k]).max() > 0.05 * np.abs(da[k]).max()
+
+
+def small_impact(radius_dx: float = 9.0, rp: float = 1.0, speed: float = 5000.0, seed: int = 1):
+    """~2100-particle porous sphere (30 % of the sites removed) hit at 5 km/s by a 7-particle
+    projectile (0.3 % of the mass: as the 1e5 body's 3 dx projectile is 0.1 %), h = dx."""
+    xt = P.lattice_sphere(radius_dx, 1.0)
+    xt = xt[np.random.default_rng(seed).random(len(xt)) > 0.3]
+    xp = P.lattice_sphere(rp, 1.0, (0.3, 0.0, radius_dx + rp + 1.0))
+    pos = np.vstack([xt, xp])
+    vel = np.zeros_like(pos)
+    vel[len(xt):, 2] = -speed
+    bid = np.r_[np.zeros(len(xt)), np.ones(len(xp))].astype(np.int8)
+    return P.make_setup(pos, 1.0, OLIVINE, velocity=vel, body_id=bid, h=1.0)
+
+
+def held_field_errors(tmp_path, setup, opts, tag):
+    """Run lammps-rubble with direct gravity and return, for every held call, the mass-weighted
+    rms of |applied - exact| / max |exact| at the positions of that call (exact: a fresh direct
+    sum), and the summary."""
+    from rubblebridge_lammps import rubble as R
+
+    grav = rubblebridge.backend("gravity", "direct", t_ramp=0.0)
+    errs: list[float] = []
+    orig = R.RefreshingGravity.__call__
+
+    def call(self, *a):
+        orig(self, *a)
+        if self.acc_all is not None and self.since > 0:
+            ex, _ = grav.compute(self.x_last, self.M)
+            e = np.linalg.norm(self.applied() - ex, axis=1) / np.linalg.norm(ex, axis=1).max()
+            errs.append(float(np.sqrt(np.dot(self.M, e * e) / self.M.sum())))
+
+    R.RefreshingGravity.__call__ = call
+    try:
+        _, res = run("lammps-rubble", setup, opts, tmp_path, grav, tag)
+    finally:
+        R.RefreshingGravity.__call__ = orig
+    return np.array(errs), res.summary
+
+
+def test_held_gravity_in_an_impact_meets_the_tolerance(tmp_path):
+    """A 5 km/s impact (1.2 sound crossings of the target): at every held call the applied field
+    (held + corrections, partial re-evaluations) is within the tolerance of a fresh evaluation.
+    Bound: the policy holds while the estimate is <= TRIGGER (0.7) x gravity_tolerance, and the
+    actual / estimated error measured on impacts is <= 1.46 (README): <= 1.02 tolerance; the test
+    allows 1.5 tolerance at the worst call and TRIGGER tolerance on average. The policy of the last
+    session (no corrections, rms displacement 0.05 h, any particle 2 h, 50 steps) fails it."""
+    from rubblebridge_lammps import rubble as R
+
+    setup = small_impact()
+    opts = {"t_end": 1.2 * 9.0 / OLIVINE.C1, "n_snapshots": 1}
+    tol = 1e-3
+    errs, summ = held_field_errors(tmp_path, setup, opts, "default")
+    assert R.TRIGGER * 1.46 <= 1.05
+    assert len(errs) > 0.3 * summ["gravity_calls"]
+    assert errs.max() <= 1.5 * tol and errs.mean() <= R.TRIGGER * tol
+    assert summ["gravity_refreshes"] < 0.4 * summ["gravity_calls"]
+    old, _ = held_field_errors(tmp_path, setup, {**opts, "gravity_near": 0.0, "gravity_tolerance": 1.0,
+                                                 "gravity_refresh": 0.05, "gravity_refresh_max": 2.0,
+                                                 "gravity_refresh_steps": 50}, "old")
+    assert old.max() > 5 * tol
 
 
 def test_resume_reproduces_bitwise(tmp_path):

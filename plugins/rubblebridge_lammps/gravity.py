@@ -118,6 +118,10 @@ class GravityCoupler:
             return rmass * vfrac, rmass
         return rmass, rmass
 
+    def _eval_t(self):
+        """Time passed to gravity.evaluate (its ramp), s."""
+        return self.time_fn()
+
     def _share(self, tags: np.ndarray, xl: np.ndarray, m: np.ndarray) -> None:
         """Positions and masses of all atoms (by id) into X, M on every rank."""
         if self.size > 1:
@@ -168,7 +172,7 @@ class GravityCoupler:
             tags = np.asarray(tag[:nlocal], dtype=np.int64)
             xl = np.asarray(x[:nlocal], dtype=np.float64)
             m, scale = self._masses(nlocal)
-            t = self.time_fn()
+            t = self._eval_t()
             self._share(tags, xl, m)
             try:
                 a_loc, p_loc = self._field(tags, t)

@@ -108,10 +108,21 @@ class LammpsRubbleOptions(LammpsCommonOptions):
                                               "gradient where M is near-singular")
     dt_force: float = opt(0.25, ge=0.0, doc="acceleration criterion dt <= k sqrt(h/|a|) (0 = off)")
     erosion: bool = opt(True, doc="remove particles whose geometric strain exceeds the material's eps_ero")
-    gravity_refresh: float = opt(0.05, gt=0.0, le=10.0,
-                                 doc="re-evaluate self-gravity when the mass-weighted rms displacement (relative "
-                                     "to the bulk motion) since the last evaluation exceeds this many h",
+    gravity_tolerance: float = opt(1e-3, gt=0.0, le=1.0,
+                                   doc="held self-gravity: re-evaluate the field when the estimated mass-weighted "
+                                       "rms error of the held field (relative to max |a|) exceeds half of this",
+                                   unit="1")
+    gravity_near: float = opt(1.5, ge=0.0, le=5.0,
+                              doc="held self-gravity: radius of the near-field update of moved particles (their "
+                                  "pair terms within this radius, now or at the last evaluation); 0 = off",
+                              unit="h")
+    gravity_near_min: float = opt(0.02, ge=0.0, le=10.0,
+                                  doc="held self-gravity: particles moved more than this since the last "
+                                      "evaluation get the near-field update", unit="h")
+    gravity_refresh: float = opt(1.0, gt=0.0, le=10.0,
+                                 doc="... or when the mass-weighted rms displacement (relative to the centre of "
+                                     "mass) since the last evaluation exceeds this many h",
                                  unit="h")
-    gravity_refresh_max: float = opt(2.0, gt=0.0, le=100.0,
+    gravity_refresh_max: float = opt(10.0, gt=0.0, le=100.0,
                                      doc="... or when any particle moved more than this many h", unit="h")
-    gravity_refresh_steps: int = opt(50, ge=1, doc="re-evaluate self-gravity at least every N steps (1: every step)")
+    gravity_refresh_steps: int = opt(500, ge=1, doc="re-evaluate self-gravity at least every N steps (1: every step)")

@@ -11,22 +11,38 @@ with predicted state and the Courant step dt = min(cfl h / (c + |v|), dt_force s
 Started from the same state with the same options, both engines agree to round-off on the
 first steps (tests/test_lammps_rubble.py).
 
-Self-gravity: any gravity backend through ``fix external pf/callback`` (positions gathered
-over the ranks), with a refresh policy. Self-gravity changes on the free-fall time (~10^3 s),
-the SPH step is ~1e-4 s, so the field is held (the force on each atom is its mass times the
-held acceleration, scaled by the ramp) and re-evaluated when, since the last evaluation,
+Self-gravity: any gravity backend through ``fix external pf/callback``; under MPI each rank
+evaluates the field on its own atoms (:mod:`.gravity`). Self-gravity changes on the free-fall
+time (~10^3 s), the SPH step is ~1e-4 s, so the field is held between evaluations (by atom id,
+without the ramp; force = mass x ramp x held acceleration). Where the error comes from
+(1e5-particle porous body, 5 km/s, 15 held steps, old policy): 6.8e-3 of max |a| (mass-weighted
+rms), 68 % of it on the 1.4 % of the mass moving > 200 m/s, 28 % on the projectile (0.1 % of
+the mass), the bulk 1.4e-4; it is the granular near field of the (unsoftened) point masses:
+the body's smooth tidal term changes it by < 1 %. So each held step corrects the held field
 
-* the mass-weighted rms displacement relative to the bulk motion exceeds
-  ``gravity_refresh`` h (default 0.05), or
-* any particle moved more than ``gravity_refresh_max`` h (default 2: fast ejecta), or
-* ``gravity_refresh_steps`` steps have passed (default 50; 1 = every step).
+* of every particle moved more than ``gravity_near_min`` h since its last evaluation, and of
+  every particle within ``gravity_near`` h of one (now or then), by the change of its pair
+  terms with the particles within ``gravity_near`` h of it, now or then (:mod:`._near`);
+* of the particles outside the body (radius R of the uniform sphere of its inertia,
+  R^2 = 5/3 <r^2>_m) then and now, by the change of the body's point-mass field.
 
-Error bound: a particle displaced by d in the field of a body of radius R sees its held
-acceleration off by ~ d / R of the largest field (the field gradient is ~ a_max / R), and a
-neighbour of mass m moved by d at distance r changes the field by ~ 2 G m d / r^3, i.e.
-~ 2 (m/M) (R/h)^2 (d/h) of a_max at r = h: at the defaults ~1e-3 for the bulk of the mass;
-measured against every-step gravity in tests/test_lammps_rubble.py and
-benchmarks/lammps_rubble.py (README).
+Estimate of the error that is left: e_i = |d_i| |grad a|(r_i) / max|a|, d_i the displacement
+relative to the centre of mass since the particle's last evaluation, |grad a| = G M / R^3
+inside R, 2 G M / r^3 outside. When the mass-weighted rms of e exceeds ``TRIGGER`` (0.7) x
+``gravity_tolerance`` (default 1e-3), the particles with the largest m e^2 are re-evaluated
+(a partial refresh: ``gravity.evaluate(..., targets=)``, each rank its own atoms) until the
+rest's estimate is below ``RESET`` (0.3) x tolerance; the whole field is re-evaluated instead
+when that would be more than ``PARTIAL_MAX`` (25 %) of the particles, when the estimate of
+every particle's motion since the last full evaluation (the sources of the field held for the
+others) exceeds ``FULL_FACTOR`` (3) x tolerance, when the mass-weighted rms displacement
+exceeds ``gravity_refresh`` h (default 1), any particle moved more than ``gravity_refresh_max``
+h (default 10), or after ``gravity_refresh_steps`` steps (default 500; 1 = every step).
+Bound: actual / estimated error measured after the corrections on impacts: median 0.7-1.2,
+max 1.46 (2e3 particles) and 3.8 (1e5, where the estimate is small): the actual rms error is
+<= ~TRIGGER x 1.46 x tolerance where the smooth estimate dominates (README for the 1e5 numbers).
+Every rank knows all positions each step (allgathered), so the decision needs no reduction and
+is the same on every rank. Tested in tests/test_lammps_rubble.py; measured on impacts with
+benchmarks/lammps_rubble.py.
 
 Time: the fix accumulates its own time (global vector element 0) and lands exactly on every
 snapshot time (``fix_modify ... tstop``); LAMMPS's own ``time`` is not used.
@@ -49,7 +65,7 @@ from rubblebridge.model import ImpactSetup, Material, Snapshot, SolverResult
 
 from . import _mpi, script
 from .engine import RESTART_STATE, Session, emit_snapshot, gather_by_tag, prepare_files, raise_gravity_error
-from .gravity import GravityCoupler
+from .gravity import GravityCoupler, _threads
 from .options import LammpsRubbleOptions
 
 log = logging.getLogger("rubblebridge.lammps.rubble")
@@ -65,6 +81,16 @@ COLUMNS = ("rho", "e", "sxx", "syy", "szz", "sxy", "sxz", "syz", "eps_p", "damag
 COL = {k: i for i, k in enumerate(COLUMNS)}
 #: the fix's global vector
 VEC_TIME, VEC_DT, VEC_EEXT, VEC_FALLBACK, VEC_ERODED, VEC_DTRAW = range(6)
+#: the field is re-evaluated when the estimated rms error of the held field exceeds this fraction
+#: of gravity_tolerance (measured: actual / estimated error 0.6-1.15 after the near-field update)
+TRIGGER = 0.7
+#: after a partial re-evaluation the estimate of the particles not re-evaluated is below this
+#: fraction of gravity_tolerance; more than PARTIAL_MAX of the particles: a full evaluation instead
+RESET = 0.3
+PARTIAL_MAX = 0.25
+#: a full evaluation when the estimate of every particle's motion since the last full evaluation
+#: (the sources of the field held for the others) exceeds this many gravity_tolerance
+FULL_FACTOR = 3.0
 #: Frobenius condition number ||M|| ||M^-1|| above which the gradient correction falls back
 KAPPA_MAX = 100.0
 _EOS = {"mie-gruneisen": "mie-gruneisen", "linear": "linear"}
@@ -121,49 +147,224 @@ def fix_command(setup: ImpactSetup, options) -> str:
 
 
 class RefreshingGravity(GravityCoupler):
-    """GravityCoupler that re-evaluates the field only when the particles moved more than
-    ``refresh`` h (relative to the mass-weighted mean displacement) or every ``steps`` calls,
-    and otherwise applies the held accelerations (by atom id)."""
+    """GravityCoupler that holds the field between evaluations (by atom id), corrects the held
+    field of moved particles (near pair terms; the body's point-mass field outside it),
+    re-evaluates the particles that carry the estimated error (partial refresh) and the whole
+    field when that is not enough (module docstring)."""
 
     def __init__(self, session, gravity, n: int, *, time_fn, h_min: float, refresh: float, refresh_max: float,
-                 steps: int):
+                 steps: int, tolerance: float = 1e-3, near: float = 1.5, near_min: float = 0.02, smooth: bool = True,
+                 partial: bool = True):
         super().__init__(session, gravity, "smd", n, time_fn=time_fn)
         self.limit = refresh * h_min
         self.limit_max = refresh_max * h_min
         self.steps = steps
-        self.x_ref: np.ndarray | None = None    # positions (by id) at the last evaluation
-        self.acc_all: np.ndarray | None = None  # held accelerations (by id), every rank
+        self.tolerance = tolerance
+        self.rc = near * h_min
+        self.near_min = near_min * h_min
+        self.smooth = smooth
+        self.partial = partial
+        self.x_ref: np.ndarray | None = None    # positions (by id) at the last full evaluation, every rank
+        self.acc_all: np.ndarray | None = None  # held accelerations without the ramp (by id), every rank
         self.pot_all: np.ndarray | None = None
+        self.corr_acc: np.ndarray | None = None  # corrections of the held field (by id), without the ramp
+        self.corr_pot: np.ndarray | None = None
+        self.part: np.ndarray | None = None      # particles re-evaluated since the full evaluation
+        self._hash_full = self._hash_part = None
         self.since = 0
         self.refreshes = 0
+        self.partial_refreshes = 0
+        self.partial_particles = 0
+        self.near_seconds = 0.0
+        self.near_updates = 0        # particle updates (sum over held calls)
+        self.last_estimate = 0.0     # the estimated rms error (relative to max |a|) of the last call
+        self.why: dict[str, int] = {}
 
-    def _need(self, tags, xl, m) -> bool:
-        if self.x_ref is None or self.since + 1 >= self.steps:
-            return True
-        d = xl - self.x_ref[tags - 1]
-        sums = np.concatenate([(m[:, None] * d).sum(0), [float(m.sum())]])
+    # -- the state of the held field ------------------------------------------------------
+    def _positions(self, tags, xl) -> np.ndarray:
+        """Current positions of all atoms (by id), every rank."""
         if self.size > 1:
-            sums = self.comm.allreduce(sums)
-        bulk = sums[:3] / sums[3] if sums[3] > 0 else np.zeros(3)
-        d2 = np.einsum("ik,ik->i", d - bulk, d - bulk)
-        loc = np.array([float(np.sum(m * d2)), float(d2.max()) if len(d2) else 0.0])
+            from .gravity import allgather_by_id  # noqa: PLC0415
+
+            return allgather_by_id(self.comm, tags, xl, np.zeros((self.n, 3)))
+        xn = np.zeros((self.n, 3))
+        xn[tags - 1] = xl
+        return xn
+
+    def _stats(self, xn):
+        from . import _near  # noqa: PLC0415
+
+        self._cm, d, rms, dmax, est = _near.held_stats(xn, self.x_rel, self.M, self.R, self.GM, self.amax)
+        return d, rms, dmax, est
+
+    def _reason(self, xn) -> tuple[str | None, np.ndarray | None]:
+        """Why the field must be re-evaluated now (None: hold it), and the displacements |d_i|
+        relative to the centre of mass since each particle's last evaluation. The same on every
+        rank (all positions are known everywhere): no reduction."""
+        from . import _near  # noqa: PLC0415
+
+        if self.x_ref is None:
+            return "first", None
+        if self.since + 1 >= self.steps:
+            return "steps", None
+        d, rms, dmax, est = self._stats(xn)
+        self.last_estimate = float(est)
+        if dmax > self.limit_max:
+            return "max", d
+        if self.part is not None:   # the sources: every particle's motion since the full evaluation
+            _, _, rms, _, est_full = _near.held_stats(xn, self.x_rel_full, self.M, self.R, self.GM, self.amax)
+            if est_full > FULL_FACTOR * self.tolerance:
+                return "sources", d
+        if rms > self.limit:
+            return "rms", d
+        if est > TRIGGER * self.tolerance:
+            return "tolerance", d
+        return None, d
+
+    def _choose(self, xn, d) -> np.ndarray | None:
+        """The particles to re-evaluate: those with the largest estimated m e^2 until the rest's
+        estimate is below RESET x tolerance, and every particle already re-evaluated since the full
+        evaluation (one reference configuration for them). None: more than PARTIAL_MAX of them."""
+        p = xn - self._cm
+        r = np.sqrt(np.einsum("ij,ij->i", p, p))
+        g = self.GM / np.maximum(r, self.R) ** 3 * np.where(r < self.R, 1.0, 2.0)
+        w = self.M * (d * g / self.amax) ** 2
+        order = np.argsort(-w, kind="stable")
+        rest = np.sum(w) - np.cumsum(w[order])
+        k = int(np.searchsorted(-rest, -(RESET * self.tolerance) ** 2 * self.M_tot)) + 1
+        pick = np.zeros(self.n, dtype=bool)
+        pick[order[:k]] = True
+        if self.part is not None:
+            pick |= self.part
+        if not self.partial or pick.sum() > PARTIAL_MAX * self.n:
+            return None
+        return np.flatnonzero(pick)
+
+    def _refresh_part(self, xn, tags, sel: np.ndarray) -> None:
+        """Fresh field (no ramp) on the particles sel (ids - 1) at the positions xn; each rank
+        evaluates its own atoms among them."""
+        own = np.zeros(self.n, dtype=bool)
+        own[tags - 1] = True
+        mine = sel[own[sel]] if self.size > 1 else sel
+        err = None
+        try:
+            tb = time.perf_counter()
+            with _threads(self.threads):
+                acc, pot = self.gravity.evaluate(xn, self.M, None, targets=mine)
+            self.backend_seconds += time.perf_counter() - tb
+        except BaseException as e:  # noqa: BLE001
+            acc, pot, err = np.zeros((len(mine), 3)), np.zeros(len(mine)), e
         if self.size > 1:
-            tot = self.comm.allreduce(loc[0])
-            worst = self.comm.allreduce(loc[1], op=_mpi.mpi().MAX)
+            from .gravity import allgather_by_id  # noqa: PLC0415
+
+            fails = [f for f in self.comm.allgather(None if err is None else repr(err)) if f is not None]
+            if err is None and fails:
+                err = RuntimeError(f"gravity backend failed on another rank: {fails[0]}")
+            buf = np.full((self.n, 4), np.nan)
+            allgather_by_id(self.comm, mine + 1, np.column_stack([acc, pot]), buf)
+            acc, pot = buf[sel, :3], buf[sel, 3]
+        if err is not None:
+            raise err
+        self.acc_all[sel] = acc
+        self.pot_all[sel] = pot
+        if self.part is None:
+            self.part = np.zeros(self.n, dtype=bool)
+        self.part[sel] = True
+        self.x_part = xn.copy()
+        self._hash_part = None
+        cm = (self.M @ xn) / self.M_tot
+        self.x_rel[sel] = xn[sel] - cm
+        self.partial_refreshes += 1
+        self.partial_particles += len(sel)
+
+    def _near(self, xn, d) -> None:
+        """Corrections of the held field (into corr_acc, corr_pot, no ramp): the point-mass field's
+        change for the particles outside the body, the near pair terms' change for every particle
+        moved > near_min (against its own reference configuration)."""
+        from . import _near  # noqa: PLC0415
+
+        t0 = time.perf_counter()
+        if self.corr_acc is None:
+            self.corr_acc, self.corr_pot = np.zeros((self.n, 3)), np.zeros(self.n)
         else:
-            tot, worst = loc
-        rms = np.sqrt(tot / sums[3]) if sums[3] > 0 else 0.0
-        return rms > self.limit or np.sqrt(worst) > self.limit_max
+            self.corr_acc[:] = 0.0
+            self.corr_pot[:] = 0.0
+        if self.smooth:
+            _near.outside_delta(xn, self.x_rel, self._cm, self.R, self.GM, 1.0, self.corr_acc)
+        movers = d > self.near_min
+        if self.rc > 0 and movers.any():
+            hn = _near.spatial_hash(xn, self.rc)
+            zeta = float(getattr(self.gravity.options, "softening", 0.0))
+            if self._hash_full is None:
+                self._hash_full = _near.spatial_hash(self.x_ref, self.rc)
+            hit = movers.copy()   # the movers and every particle near a mover (now or then): its pairs changed
+            _near.mark_near(np.flatnonzero(movers), xn, self.x_ref, self.rc, hn, self._hash_full, hit)
+            if self.part is not None:
+                if self._hash_part is None:
+                    self._hash_part = _near.spatial_hash(self.x_part, self.rc)
+                _near.mark_near(np.flatnonzero(movers & self.part), xn, self.x_part, self.rc, hn, self._hash_part,
+                                hit)
+            groups = [(hit if self.part is None else hit & ~self.part, "full")]
+            if self.part is not None:
+                groups.append((hit & self.part, "part"))
+            for sel, which in groups:
+                ids = np.flatnonzero(sel)
+                if not len(ids):
+                    continue
+                if which == "full":
+                    if self._hash_full is None:
+                        self._hash_full = _near.spatial_hash(self.x_ref, self.rc)
+                    xr, hr = self.x_ref, self._hash_full
+                else:
+                    if self._hash_part is None:
+                        self._hash_part = _near.spatial_hash(self.x_part, self.rc)
+                    xr, hr = self.x_part, self._hash_part
+                da, dp = _near.near_delta(ids, xn, xr, self.M, zeta, self.rc, hn, hr)
+                self.corr_acc[ids] += self.G * da
+                self.corr_pot[ids] += self.G * dp
+                self.near_updates += len(ids)
+        self.near_seconds += time.perf_counter() - t0
+
+    def applied(self) -> np.ndarray | None:
+        """The acceleration applied now to every atom (by id): held field, corrections, ramp."""
+        if self.acc_all is None:
+            return None
+        a = self.acc_all if self.corr_acc is None else self.acc_all + self.corr_acc
+        return a * self.gravity.ramp(self.time_fn())
+
+    def _eval_t(self):
+        return None   # the held field is kept without the ramp; the ramp is applied at each call
 
     def __call__(self, caller, ntimestep, nlocal, tag, x, f):
+        t0 = time.perf_counter()
         nlocal = int(nlocal)
         tags = np.asarray(tag[:nlocal], dtype=np.int64)
         xl = np.asarray(x[:nlocal], dtype=np.float64)
         m, scale = self._masses(nlocal)
-        if not self._need(tags, xl, m):
-            t0 = time.perf_counter()
-            f[:nlocal] = scale[:, None] * self.acc_all[tags - 1] * self._ramp_ratio()
-            self._local_energy = float(0.5 * np.sum(m * self.pot_all[tags - 1])) * self._ramp_ratio()
+        try:
+            if self.error is not None:
+                raise self.error
+            xn = self.x_last = self._positions(tags, xl)   # x_last: where the applied field was evaluated
+            why, d = self._reason(xn)
+            if why == "tolerance":
+                sel = self._choose(xn, d)
+                if sel is not None:
+                    self._refresh_part(xn, tags, sel)
+                    self.why["partial"] = self.why.get("partial", 0) + 1
+                    d = self._stats(xn)[0]
+                    why = None
+            if why is None:
+                self._near(xn, d)
+        except BaseException as e:  # noqa: BLE001 - LAMMPS would swallow it; keep and re-raise later
+            if self.error is None:
+                self.error, self.error_step = e, int(ntimestep)
+            f[:nlocal] = 0.0
+            return
+        if why is None:
+            ramp = self.gravity.ramp(self.time_fn())
+            ids = tags - 1
+            f[:nlocal] = (scale * ramp)[:, None] * (self.acc_all[ids] + self.corr_acc[ids])
+            self._local_energy = float(0.5 * ramp * np.sum(m * (self.pot_all[ids] + self.corr_pot[ids])))
             self.s.lmp.fix_external_set_energy_global(script.GRAVITY_FIX, self._local_energy)
             self.since += 1
             dt = time.perf_counter() - t0
@@ -171,11 +372,31 @@ class RefreshingGravity(GravityCoupler):
             self.seconds_in_run += dt if ntimestep > 0 else 0.0
             self.calls += 1
             return
+        self.why[why] = self.why.get(why, 0) + 1
+        self.seconds += time.perf_counter() - t0
+        self.seconds_in_run += (time.perf_counter() - t0) if ntimestep > 0 else 0.0
         super().__call__(caller, ntimestep, nlocal, tag, x, f)
         if self.error is not None:
             return
+        ramp = self.gravity.ramp(self.time_fn())   # the base call wrote the field without the ramp
+        f[:nlocal] *= ramp
+        self._local_energy *= ramp
+        self.s.lmp.fix_external_set_energy_global(script.GRAVITY_FIX, self._local_energy)
         self.t_ref = self.time_fn()
         self.x_ref = self.X.copy()   # positions of all atoms (by id) at this evaluation, every rank
+        self.M_tot = float(self.M.sum()) or 1.0
+        cm = (self.M @ self.x_ref) / self.M_tot
+        self.x_rel = self.x_ref - cm
+        self.x_rel_full = self.x_rel.copy()
+        r2 = np.einsum("ij,ij->i", self.x_rel, self.x_rel)
+        self.R = float(np.sqrt(5.0 / 3.0 * np.dot(self.M, r2) / self.M_tot)) or 1.0   # uniform-sphere radius
+        self.G = float(getattr(self.gravity.options, "G", 6.674e-11))
+        self.GM = self.G * self.M_tot
+        amax = float(np.sqrt(np.einsum("ij,ij->i", self.acc_all, self.acc_all).max())) if self.n else 0.0
+        self.amax = amax or self.GM / self.R**2
+        self.corr_acc = self.corr_pot = None
+        self.part = None
+        self._hash_full = self._hash_part = None
         self.since = 0
         self.refreshes += 1
 
@@ -190,11 +411,6 @@ class RefreshingGravity(GravityCoupler):
             buf[tags - 1, :3], buf[tags - 1, 3] = acc, pot
         self.acc_all, self.pot_all = buf[:, :3], buf[:, 3]
         self.last_acc, self.last_pot = self.acc_all, self.pot_all
-
-    def _ramp_ratio(self) -> float:
-        """The held field was evaluated with the ramp factor at t_ref; scale it to now."""
-        f_ref = self.gravity.ramp(self.t_ref)
-        return self.gravity.ramp(self.time_fn()) / f_ref if f_ref > 0 else 1.0
 
 
 class RubbleRunner:
@@ -256,7 +472,9 @@ class RubbleRunner:
         if self.gravity is not None:
             self.coupler = RefreshingGravity(s, self.gravity, self.n, time_fn=self.eval_time,
                                              h_min=float(setup.body.h.min()), refresh=o.gravity_refresh,
-                                             refresh_max=o.gravity_refresh_max, steps=o.gravity_refresh_steps)
+                                             refresh_max=o.gravity_refresh_max, steps=o.gravity_refresh_steps,
+                                             tolerance=o.gravity_tolerance, near=o.gravity_near,
+                                             near_min=o.gravity_near_min)
         self._open(str(data), restart)
         k = 1
         self.resumed = state is not None
@@ -344,6 +562,9 @@ class RubbleRunner:
         if self.coupler is not None:
             g = self.coupler   # per-rank gravity seconds of this run part (since the start or the resume)
             per_rank = [g.backend_seconds] if self.size == 1 else _mpi.comm().allgather(g.backend_seconds)
+            summary.update(gravity_partial_refreshes=g.partial_refreshes, gravity_partial_particles=g.partial_particles,
+                           gravity_near_s=g.near_seconds, gravity_near_updates=g.near_updates,
+                           gravity_refresh_reasons=",".join(f"{k}:{v}" for k, v in sorted(g.why.items())))
             summary.update(gravity_backend_s_rank_max=float(max(per_rank)),
                            gravity_backend_s_rank_min=float(min(per_rank)), gravity_threads_per_rank=g.threads_used())
             summary.update(gravity_callback_s=cnt["gravity_callback_s"], gravity_calls=cnt["gravity_calls"],
@@ -464,7 +685,7 @@ class RubbleRunner:
         p = pressure(self.setup, rho, e, dmg)
         acc = None
         if self.coupler is not None and self.coupler.acc_all is not None:
-            acc = self.coupler.acc_all * self.coupler._ramp_ratio()
+            acc = self.coupler.applied()
         m = self.setup.body.mass
         e_kin = float(0.5 * np.sum(m * np.einsum("ij,ij->i", vel, vel)))
         e_int = float(np.sum(m * e))

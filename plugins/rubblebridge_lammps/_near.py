@@ -1,0 +1,213 @@
+"""Near-field update of a held self-gravity field (numba).
+
+The held field a_i(t_ref) of a particle that moved since t_ref is corrected by the change of
+its pair terms with the particles within ``rc`` of it, now or at t_ref:
+
+    delta a_i = sum_j G m_j [ x_ij / (|x_ij|^2 + zeta)^(3/2) ]_now - [ same ]_ref
+    delta phi_i = -sum_j G m_j [ 1 / sqrt(|x_ij|^2 + zeta) ]_now - [ same ]_ref
+
+over j != i with |x_ij| < rc at either time (x_ij = x_j - x_i; SI units). The candidates come from
+a spatial hash of cells of side rc (a linked list per bucket; distinct cells that share a bucket
+only add candidates, which the distance test removes), so the cost is O(N) to hash plus ~27 cells
+per moved particle.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_P1, _P2, _P3 = 73856093, 19349663, 83492791
+
+
+@numba.njit(cache=True, inline="always")
+def _bucket(ix, iy, iz, nb):  # pragma: no cover - compiled
+    return ((ix * _P1) ^ (iy * _P2) ^ (iz * _P3)) % nb
+
+
+@numba.njit(cache=True)
+def spatial_hash(x, rc):  # pragma: no cover - compiled
+    """Buckets of cells of side rc over positions x (N, 3) m: (head (nb,), nxt (N,), cell (N, 3))."""
+    n = x.shape[0]
+    nb = 2 * n + 1
+    head = np.full(nb, -1, dtype=np.int64)
+    nxt = np.full(n, -1, dtype=np.int64)
+    cell = np.empty((n, 3), dtype=np.int64)
+    inv = 1.0 / rc
+    for i in range(n):
+        ix = np.int64(np.floor(x[i, 0] * inv))
+        iy = np.int64(np.floor(x[i, 1] * inv))
+        iz = np.int64(np.floor(x[i, 2] * inv))
+        cell[i, 0] = ix
+        cell[i, 1] = iy
+        cell[i, 2] = iz
+        b = _bucket(ix, iy, iz, nb)
+        nxt[i] = head[b]
+        head[b] = i
+    return head, nxt, cell
+
+
+@numba.njit(cache=True, inline="always")
+def _pair(xa, xb, i, j, mj, zeta):  # pragma: no cover - compiled
+    dx = xa[j, 0] - xa[i, 0]
+    dy = xa[j, 1] - xa[i, 1]
+    dz = xa[j, 2] - xa[i, 2]
+    r2 = dx * dx + dy * dy + dz * dz + zeta
+    if r2 <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    rinv = 1.0 / np.sqrt(r2)
+    mr = mj * rinv
+    mr3 = mr * rinv * rinv
+    return mr3 * dx, mr3 * dy, mr3 * dz, -mr
+
+
+@numba.njit(cache=True)
+def near_delta(targets, xn, xr, m, zeta, rc, hn, hr):  # pragma: no cover - compiled
+    """(k, 3) delta a / G and (k,) delta phi / G of the particles ``targets`` (see module doc).
+    xn, xr: (N, 3) positions now and at t_ref; hn, hr: :func:`spatial_hash` of each."""
+    k = targets.shape[0]
+    da = np.zeros((k, 3))
+    dp = np.zeros(k)
+    rc2 = rc * rc
+    headn, nxtn, celln = hn[0], hn[1], hn[2]
+    headr, nxtr, cellr = hr[0], hr[1], hr[2]
+    nbn = headn.shape[0]
+    nbr = headr.shape[0]
+    for t in range(k):
+        i = targets[t]
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        p = 0.0
+        for pas in range(2):   # 0: neighbours now; 1: neighbours at t_ref that are not neighbours now
+            if pas == 0:
+                c0, c1, c2 = celln[i, 0], celln[i, 1], celln[i, 2]
+            else:
+                c0, c1, c2 = cellr[i, 0], cellr[i, 1], cellr[i, 2]
+            for ox in range(-1, 2):
+                for oy in range(-1, 2):
+                    for oz in range(-1, 2):
+                        cx, cy, cz = c0 + ox, c1 + oy, c2 + oz
+                        if pas == 0:
+                            j = headn[_bucket(cx, cy, cz, nbn)]
+                        else:
+                            j = headr[_bucket(cx, cy, cz, nbr)]
+                        while j >= 0:
+                            if pas == 0:
+                                ok = celln[j, 0] == cx and celln[j, 1] == cy and celln[j, 2] == cz
+                            else:
+                                ok = cellr[j, 0] == cx and cellr[j, 1] == cy and cellr[j, 2] == cz
+                            if ok and j != i:
+                                d2n = 0.0
+                                d2r = 0.0
+                                for a in range(3):
+                                    d2n += (xn[j, a] - xn[i, a]) ** 2
+                                    d2r += (xr[j, a] - xr[i, a]) ** 2
+                                take = d2n < rc2 if pas == 0 else (d2r < rc2 and not d2n < rc2)
+                                if take:
+                                    fx, fy, fz, fp = _pair(xn, xn, i, j, m[j], zeta)
+                                    gx, gy, gz, gp = _pair(xr, xr, i, j, m[j], zeta)
+                                    ax += fx - gx
+                                    ay += fy - gy
+                                    az += fz - gz
+                                    p += fp - gp
+                            j = nxtn[j] if pas == 0 else nxtr[j]
+        da[t, 0] = ax
+        da[t, 1] = ay
+        da[t, 2] = az
+        dp[t] = p
+    return da, dp
+
+
+@numba.njit(cache=True)
+def held_stats(xn, x_rel, m, R, GM, amax):  # pragma: no cover - compiled
+    """One pass over all particles: the centre of mass cm (3,) of xn, the displacements
+    d_i = |(x_i - cm) - x_rel_i| (N,) m, their mass-weighted rms and maximum (m), and the
+    estimated rms error of the held field relative to amax: e_i = d_i |grad a|(r_i) / amax with
+    |grad a| = G M / R^3 inside the uniform sphere of radius R, 2 G M / r^3 outside."""
+    n = xn.shape[0]
+    mt = 0.0
+    c0 = 0.0
+    c1 = 0.0
+    c2 = 0.0
+    for i in range(n):
+        mt += m[i]
+        c0 += m[i] * xn[i, 0]
+        c1 += m[i] * xn[i, 1]
+        c2 += m[i] * xn[i, 2]
+    if mt > 0.0:
+        c0 /= mt
+        c1 /= mt
+        c2 /= mt
+    d = np.empty(n)
+    s_d2 = 0.0
+    s_e2 = 0.0
+    dmax = 0.0
+    R2 = R * R
+    for i in range(n):
+        p0 = xn[i, 0] - c0
+        p1 = xn[i, 1] - c1
+        p2 = xn[i, 2] - c2
+        q0 = p0 - x_rel[i, 0]
+        q1 = p1 - x_rel[i, 1]
+        q2 = p2 - x_rel[i, 2]
+        d2 = q0 * q0 + q1 * q1 + q2 * q2
+        di = np.sqrt(d2)
+        d[i] = di
+        dmax = max(dmax, di)
+        s_d2 += m[i] * d2
+        r2 = p0 * p0 + p1 * p1 + p2 * p2
+        if r2 < R2:
+            g = GM / (R2 * R)
+        else:
+            g = 2.0 * GM / (r2 * np.sqrt(r2))
+        e = di * g / amax
+        s_e2 += m[i] * e * e
+    cm = np.array([c0, c1, c2])
+    if mt <= 0.0:
+        return cm, d, 0.0, dmax, 0.0
+    return cm, d, np.sqrt(s_d2 / mt), dmax, np.sqrt(s_e2 / mt)
+
+
+@numba.njit(cache=True)
+def outside_delta(xn, x_rel, cm, R, GM, ramp, corr):  # pragma: no cover - compiled
+    """corr_i += ramp [a(x_i - cm) - a(x_rel_i)] for the particles outside the sphere of radius R
+    at both times, a(p) = -G M p / |p|^3 (the body as a point mass)."""
+    R2 = R * R
+    for i in range(xn.shape[0]):
+        p0 = xn[i, 0] - cm[0]
+        p1 = xn[i, 1] - cm[1]
+        p2 = xn[i, 2] - cm[2]
+        r2 = p0 * p0 + p1 * p1 + p2 * p2
+        s2 = x_rel[i, 0] ** 2 + x_rel[i, 1] ** 2 + x_rel[i, 2] ** 2
+        if r2 > R2 and s2 > R2:
+            fa = GM / (r2 * np.sqrt(r2))
+            fb = GM / (s2 * np.sqrt(s2))
+            corr[i, 0] += ramp * (-fa * p0 + fb * x_rel[i, 0])
+            corr[i, 1] += ramp * (-fa * p1 + fb * x_rel[i, 1])
+            corr[i, 2] += ramp * (-fa * p2 + fb * x_rel[i, 2])
+
+
+@numba.njit(cache=True)
+def mark_near(targets, xn, xr, rc, hn, hr, mask):  # pragma: no cover - compiled
+    """mask[j] = True for every j within rc of a particle of ``targets`` now (hash hn of xn) or at
+    t_ref (hash hr of xr): the particles whose near pair terms changed because a target moved."""
+    rc2 = rc * rc
+    for pas in range(2):
+        x = xn if pas == 0 else xr
+        head, nxt, cell = (hn[0], hn[1], hn[2]) if pas == 0 else (hr[0], hr[1], hr[2])
+        nb = head.shape[0]
+        for t in range(targets.shape[0]):
+            i = targets[t]
+            mask[i] = True
+            for ox in range(-1, 2):
+                for oy in range(-1, 2):
+                    for oz in range(-1, 2):
+                        cx, cy, cz = cell[i, 0] + ox, cell[i, 1] + oy, cell[i, 2] + oz
+                        j = head[_bucket(cx, cy, cz, nb)]
+                        while j >= 0:
+                            if cell[j, 0] == cx and cell[j, 1] == cy and cell[j, 2] == cz and not mask[j]:
+                                d2 = (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2 + (x[j, 2] - x[i, 2]) ** 2
+                                if d2 < rc2:
+                                    mask[j] = True
+                            j = nxt[j]
