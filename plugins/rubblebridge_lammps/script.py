@@ -25,6 +25,9 @@ from . import materials as mat
 
 GRAVITY_FIX = "rbgrav"
 DT_FIX = "dtfix"
+#: per-atom Cauchy stress of MACHDYN (compute smd/ulsph/stress or smd/tlsph/stress): xx yy zz xy xz yz,
+#: von Mises; Pa, tension positive (sigma = -p I + S)
+STRESS_COMPUTE = "rbstress"
 
 
 @dataclass(frozen=True)
@@ -245,6 +248,7 @@ def setup_commands(setup: ImpactSetup, layout: Layout, options, data_path: str |
             c.append(f"fix rbset_{name} {name} smd/setvel {_f(v[0])} {_f(v[1])} {_f(v[2])}")
         c.append(f"fix {DT_FIX} all smd/adjust_dt {_f(smd_dt_factor(setup, options))}")
         c.append("compute rbrho all smd/rho")
+        c.append(f"compute {STRESS_COMPUTE} all smd/{layout.pair}/stress")
         if layout.pair == "tlsph":
             c.append("compute rbstrain all smd/tlsph/strain")
     else:
