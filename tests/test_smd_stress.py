@@ -164,3 +164,32 @@ def test_uniaxial_deviator_is_machdyn_stress_tensor(tmp_path, monkeypatch):
         scale = max(1.0, float(np.abs(s.deviatoric_stress[sel]).max()))
         assert np.abs(S_c[sel] - s.deviatoric_stress[sel]).max() <= 1e-9 * scale
         assert np.abs(p_c[sel] - s.pressure[sel]).max() <= K_eff * pr.eps_dot0 * dt_max
+
+
+def test_tlsph_stress_from_compute(tmp_path, monkeypatch):
+    """TLSPH (tiny impact; TLSPH runs no column problem, MAPPING.md): S is the traceless part of
+    compute smd/tlsph/stress, and MACHDYN's own von Mises column equals sqrt(3/2 S:S) of the
+    snapshot's S (catches a column mix-up); p = -tr(sigma)/3 of the compute."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from conformance import tiny_impact  # noqa: PLC0415
+
+    raw = []
+    orig = engine.Runner.snapshot
+
+    def snapshot(self):
+        r = np.empty((self.n, 7))
+        r[self.s.atom("id").astype(np.int64) - 1] = self.s.compute_array(engine.script.STRESS_COMPUTE)
+        raw.append(r)
+        return orig(self)
+
+    monkeypatch.setattr(engine.Runner, "snapshot", snapshot)
+    snaps, _ = _run(tiny_impact(), tmp_path / "a", t_end=1e-3, n_snapshots=2, pair_style="tlsph", failure=False)
+    s, r = snaps[-1], raw[-1]
+    vm = stren.von_mises(s.deviatoric_stress)
+    assert vm.max() > 1e6                                       # the impact loads the target
+    np.testing.assert_allclose(vm, r[:, 6], rtol=1e-9, atol=1e-9 * vm.max())
+    np.testing.assert_allclose(s.pressure, -(r[:, 0] + r[:, 1] + r[:, 2]) / 3.0, rtol=1e-12,
+                               atol=1e-12 * np.abs(s.pressure).max())
+    assert np.abs(np.trace(s.deviatoric_stress, axis1=1, axis2=2)).max() <= 1e-9 * vm.max()
