@@ -7,11 +7,18 @@ Same porous body (lattice sphere, sites removed at random to 30 % porosity, h = 
   and the ``reference`` solver (fewer steps: it is slow);
 * ``--ranks 2``: lammps-rubble under ``mpirun -np 2`` vs 1 rank (pass a larger ``--n``);
 * ``--gravity``: the gravity share of the run wall time with kdtree gravity and the refresh
-  policy, and the error of the held field against a fresh evaluation.
+  policy, and the error of the applied (held + corrected) field against a fresh kdtree
+  evaluation at the positions of every ``--sample``-th call (mass-weighted rms of
+  |a - a_fresh| / max |a_fresh|; a second run, as the sampling costs time); ``--old`` also the
+  policy of the last session (no corrections, 0.05 h / 2 h / 50 steps);
+* ``--gravity --ranks R``: every-step kdtree gravity on 1 rank and under ``mpirun -np R``
+  (each rank its own atoms): gravity seconds per rank, the speed-up of the gravity part and of
+  the whole run.
 
     python benchmarks/lammps_rubble.py --n 100000 --steps 40
     python benchmarks/lammps_rubble.py --n 200000 --steps 20 --ranks 2
-    python benchmarks/lammps_rubble.py --n 100000 --steps 100 --gravity
+    python benchmarks/lammps_rubble.py --n 100000 --steps 150 --gravity --skip-reference --skip-smd
+    python benchmarks/lammps_rubble.py --n 100000 --steps 10 --gravity --ranks 2 --skip-reference --skip-smd
 
 JIT/plugin build and LAMMPS start-up are outside the timed part (wall_run_s: the steps only).
 """
@@ -68,13 +75,59 @@ def run(engine: str, setup, steps: int, gravity=None, **opts) -> dict:
 _MPI = """
 import json, sys
 sys.path.insert(0, {here!r})
+import rubblebridge
 from lammps_rubble import porous_body, run
-r = run("lammps-rubble", porous_body({n}), {steps})
+grav = rubblebridge.backend("gravity", "kdtree", t_ramp=0.0) if {gravity!r} else None
+r = run("lammps-rubble", porous_body({n}), {steps}, gravity=grav, **{opts!r})
 from mpi4py import MPI
 if MPI.COMM_WORLD.Get_rank() == 0:
-    print("RESULT", json.dumps({{"ranks": r["summary"]["n_ranks"], "pss": r["particle_steps_per_s"],
-                                "wall_run_s": r["wall_run_s"]}}))
+    s = r["summary"]
+    print("RESULT", json.dumps({{"ranks": s["n_ranks"], "pss": r["particle_steps_per_s"], "wall_run_s": r["wall_run_s"],
+                                "g_max": s.get("gravity_backend_s_rank_max"), "g_min": s.get("gravity_backend_s_rank_min"),
+                                "threads": s.get("gravity_threads_per_rank")}}))
 """
+
+
+def mpirun(ranks: int, n: int, steps: int, gravity: bool = False, **opts) -> dict | None:
+    here = str(Path(__file__).parent)
+    code = _MPI.format(here=here, n=n, steps=steps, gravity=gravity, opts=opts)
+    p = subprocess.run([str(Path(sys.prefix) / "bin" / "mpirun"), "-np", str(ranks), sys.executable, "-c", code],
+                       capture_output=True, text=True)
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT")]
+    if p.returncode != 0 or not line:
+        print(p.stdout[-2000:], p.stderr[-2000:])
+        return None
+    return json.loads(line[0][6:])
+
+
+def sampled_errors(setup, steps: int, every: int, **opts) -> tuple[np.ndarray, dict]:
+    """lammps-rubble with kdtree gravity; at every ``every``-th held call the mass-weighted rms of
+    |applied - fresh| / max |fresh| (fresh: a new kdtree evaluation at that call's positions)."""
+    from rubblebridge_lammps import rubble as R
+
+    fresh_g = rubblebridge.backend("gravity", "kdtree", t_ramp=0.0)
+    errs: list[float] = []
+    orig = R.RefreshingGravity.__call__
+    count = [0]
+
+    def call(self, *a):
+        orig(self, *a)
+        count[0] += 1
+        if self.acc_all is not None and self.since > 0 and count[0] % every == 0:
+            ex, _ = fresh_g.compute(self.x_last, self.M)
+            e = np.linalg.norm(self.applied() - ex, axis=1) / np.linalg.norm(ex, axis=1).max()
+            errs.append(float(np.sqrt(np.dot(self.M, e * e) / self.M.sum())))
+
+    R.RefreshingGravity.__call__ = call
+    try:
+        r = run("lammps-rubble", setup, steps, gravity=rubblebridge.backend("gravity", "kdtree", t_ramp=0.0), **opts)
+    finally:
+        R.RefreshingGravity.__call__ = orig
+    return np.array(errs), r["summary"]
+
+
+OLD_POLICY = {"gravity_near": 0.0, "gravity_tolerance": 1.0, "gravity_refresh": 0.05, "gravity_refresh_max": 2.0,
+              "gravity_refresh_steps": 50}
 
 
 def main(argv=None) -> int:
@@ -84,6 +137,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ref-steps", type=int, default=3)
     ap.add_argument("--ranks", type=int, default=0, help="also run lammps-rubble under mpirun -np RANKS")
     ap.add_argument("--gravity", action="store_true", help="gravity share with the refresh policy")
+    ap.add_argument("--sample", type=int, default=3, help="--gravity: error at every SAMPLE-th call")
+    ap.add_argument("--old", action="store_true", help="--gravity: also the last session's policy")
     ap.add_argument("--skip-reference", action="store_true")
     ap.add_argument("--skip-smd", action="store_true")
     a = ap.parse_args(argv)
@@ -100,35 +155,42 @@ def main(argv=None) -> int:
         ref = run("reference", setup, a.ref_steps)
         print(f"reference       {ref['particle_steps_per_s']:.3g} particle-steps/s ({a.ref_steps} steps) -> "
               f"ratio rubble/reference {rub['particle_steps_per_s'] / ref['particle_steps_per_s']:.1f}")
-    if a.ranks > 1:
-        here = str(Path(__file__).parent)
-        code = _MPI.format(here=here, n=a.n, steps=a.steps)
-        p = subprocess.run([str(Path(sys.prefix) / "bin" / "mpirun"), "-np", str(a.ranks), sys.executable, "-c", code],
-                           capture_output=True, text=True)
-        line = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT")]
-        if p.returncode != 0 or not line:
-            print(p.stdout[-2000:], p.stderr[-2000:])
+    if a.ranks > 1 and not a.gravity:
+        r2 = mpirun(a.ranks, a.n, a.steps)
+        if r2 is None:
             return 1
-        r2 = json.loads(line[0][6:])
         print(f"lammps-rubble on {r2['ranks']} ranks {r2['pss']:.3g} particle-steps/s -> speed-up "
               f"{r2['pss'] / rub['particle_steps_per_s']:.2f}")
-    if a.gravity:
+    if a.gravity and a.ranks > 1:   # every-step gravity: 1 rank, R ranks, 1 rank, R ranks (interleaved)
+        every = {"gravity_refresh_steps": 1}
+        res = {1: [], a.ranks: []}
+        for _ in range(2):
+            for r in (1, a.ranks):
+                out = mpirun(r, a.n, a.steps, gravity=True, **every)
+                if out is None:
+                    return 1
+                res[r].append(out)
+                print(f"  {r} rank(s): wall_run {out['wall_run_s']:.2f} s, gravity backend per rank "
+                      f"{out['g_min']:.2f}-{out['g_max']:.2f} s, {out['threads']} thread(s) per rank")
+        g1 = min(o["g_max"] for o in res[1])
+        gR = min(o["g_max"] for o in res[a.ranks])
+        w1 = min(o["wall_run_s"] for o in res[1])
+        wR = min(o["wall_run_s"] for o in res[a.ranks])
+        print(f"every-step kdtree gravity, {a.steps} steps: gravity part speed-up {g1 / gR:.2f} "
+              f"({g1:.2f} s -> {gR:.2f} s on the slowest rank), whole run {w1 / wR:.2f}")
+    elif a.gravity:
         grav = rubblebridge.backend("gravity", "kdtree", t_ramp=0.0)
         rg = run("lammps-rubble", setup, a.steps, gravity=grav)
         s = rg["summary"]
-        fin = rg["snaps"][-1]
-        exact, _ = rubblebridge.backend("gravity", "kdtree", theta=0.3, t_ramp=0.0).compute(fin.position,
-                                                                                            setup.body.mass)
-        fresh, _ = grav.compute(fin.position, setup.body.mass)
-        amax = np.abs(exact).max()
-        stale = np.linalg.norm(fin.gravity_acceleration - fresh, axis=1) / amax
-        mass = setup.body.mass
-        rms = np.sqrt(np.sum(mass * stale**2) / mass.sum())
-        err_tree = np.abs(fresh - exact).max() / amax
-        print(f"gravity (kdtree, {s.get('gravity_refreshes')} evaluations in {s.get('gravity_calls')} calls): "
-              f"share of run {s.get('gravity_share_of_run', 0):.3f}; held field vs a fresh evaluation at the end, "
-              f"in units of max |a|: max {stale.max():.2e}, mass-weighted rms {rms:.2e}, 99th percentile "
-              f"{np.percentile(stale, 99):.2e} (the tree itself vs theta 0.3: {err_tree:.2e})")
+        print(f"gravity (kdtree, default policy): {s['gravity_refreshes']} full and {s['gravity_partial_refreshes']} "
+              f"partial evaluations ({s['gravity_partial_particles']} particles) in {s['gravity_calls']} calls "
+              f"[{s['gravity_refresh_reasons']}]; share of run {s['gravity_share_of_run']:.3f} (backend "
+              f"{s['gravity_backend_s']:.1f} s, corrections {s['gravity_near_s']:.1f} s, callback "
+              f"{s['gravity_callback_s']:.1f} s of {s['wall_run_s']:.1f} s)")
+        for name, opts in (("default", {}),) + ((("old", OLD_POLICY),) if a.old else ()):
+            errs, ss = sampled_errors(setup, a.steps, a.sample, **opts)
+            print(f"  {name} policy: applied-field error (rms over the mass, of max |a|) at {len(errs)} sampled calls: "
+                  f"mean {errs.mean():.2e}, max {errs.max():.2e}; {ss['gravity_refreshes']} full evaluations")
     return 0
 
 

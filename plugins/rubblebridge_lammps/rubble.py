@@ -34,7 +34,8 @@ inside R, 2 G M / r^3 outside. When the mass-weighted rms of e exceeds ``TRIGGER
 rest's estimate is below ``RESET`` (0.3) x tolerance; the whole field is re-evaluated instead
 when that would be more than ``PARTIAL_MAX`` (25 %) of the particles, when the estimate of
 every particle's motion since the last full evaluation (the sources of the field held for the
-others) exceeds ``FULL_FACTOR`` (3) x tolerance, when the mass-weighted rms displacement
+others) exceeds ``FULL_FACTOR`` (3) x tolerance, when more than ``NEAR_MAX`` (5 %) of the
+particles need the near-field update, when the mass-weighted rms displacement
 exceeds ``gravity_refresh`` h (default 1), any particle moved more than ``gravity_refresh_max``
 h (default 10), or after ``gravity_refresh_steps`` steps (default 500; 1 = every step).
 Bound: actual / estimated error measured after the corrections on impacts: median 0.7-1.2,
@@ -88,6 +89,9 @@ TRIGGER = 0.7
 #: fraction of gravity_tolerance; more than PARTIAL_MAX of the particles: a full evaluation instead
 RESET = 0.3
 PARTIAL_MAX = 0.25
+#: a full evaluation when more than this fraction of the particles moved > gravity_near_min (their
+#: near-field updates, ~5-10 us each, would cost more than a fresh evaluation every ~20 steps)
+NEAR_MAX = 0.05
 #: a full evaluation when the estimate of every particle's motion since the last full evaluation
 #: (the sources of the field held for the others) exceeds this many gravity_tolerance
 FULL_FACTOR = 3.0
@@ -353,6 +357,8 @@ class RefreshingGravity(GravityCoupler):
                     self.why["partial"] = self.why.get("partial", 0) + 1
                     d = self._stats(xn)[0]
                     why = None
+            if why is None and self.rc > 0 and np.count_nonzero(d > self.near_min) > NEAR_MAX * self.n:
+                why = "near"   # so many moved that a fresh evaluation costs less than their corrections
             if why is None:
                 self._near(xn, d)
         except BaseException as e:  # noqa: BLE001 - LAMMPS would swallow it; keep and re-raise later
