@@ -193,3 +193,30 @@ def test_tlsph_stress_from_compute(tmp_path, monkeypatch):
     np.testing.assert_allclose(s.pressure, -(r[:, 0] + r[:, 1] + r[:, 2]) / 3.0, rtol=1e-12,
                                atol=1e-12 * np.abs(s.pressure).max())
     assert np.abs(np.trace(s.deviatoric_stress, axis1=1, axis2=2)).max() <= 1e-9 * vm.max()
+
+
+def test_export_tlsph_dumps_carry_the_stress(tmp_path):
+    """lmp -in in.impact (TLSPH) dumps compute smd/tlsph/stress; the imported snapshot's p and S
+    equal the Python-API run's after 200 steps (the positions agree to 1e-9 there)."""
+    import subprocess
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from conformance import tiny_impact  # noqa: PLC0415
+    from rubblebridge_lammps.export import export_lammps, read_dumps  # noqa: PLC0415
+
+    setup = tiny_impact()
+    solver = rubblebridge.backend("solver", "lammps-smd", t_end=1.0, n_snapshots=1, max_steps=200,
+                                  pair_style="tlsph")
+    api = solver.run(setup, None, StageContext(workdir=tmp_path / "api", progress=False))
+    out = tmp_path / "export"
+    export_lammps(setup, solver.options, None, out, n_steps=200, dump_every=100)
+    p = subprocess.run([str(Path(sys.prefix) / "bin" / "lmp"), "-in", "in.impact", "-screen", "none"], cwd=out,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    last = read_dumps([out / "dump.impact.lammpstrj"])[-1]
+    assert last.step == api.final.step == 200
+    ps = np.abs(api.final.pressure).max()
+    assert ps > 1e6
+    np.testing.assert_allclose(last.pressure, api.final.pressure, rtol=0, atol=1e-6 * ps)
+    np.testing.assert_allclose(last.deviatoric_stress, api.final.deviatoric_stress, rtol=0, atol=1e-6 * ps)

@@ -135,6 +135,8 @@ def export_commands(setup: ImpactSetup, options, *, data_name: str = "impact.dat
               "compute rbeps all smd/plastic/strain",
               "compute rbdamage all smd/damage"]
         cols = "id type mol mass radius x y z vx vy vz c_rbrho c_rbe c_rbeps c_rbdamage"
+        if layout.pair == "tlsph":   # Cauchy stress (ULSPH's is not reachable from a script: MAPPING.md)
+            cols += " " + " ".join(f"c_{script.STRESS_COMPUTE}[{k}]" for k in range(1, 7))
     else:
         dt = script.peri_dt(setup, layout, options)
         c += [f"variable rbt equal step*{script._f(dt)}"]
@@ -299,9 +301,16 @@ def read_dumps(dump_paths: Iterable[str | Path]) -> list[Snapshot]:
                 mass = d.get("mass", np.ones(n))
                 energy = d.get("c_rbe", np.zeros(n)) / np.where(mass > 0, mass, 1.0)
                 eroded = d.get("mol", np.ones(n)) < 0
+                sig = [f"c_{script.STRESS_COMPUTE}[{k}]" for k in range(1, 7)]
+                p = dev = None
+                if sig[0] in d:       # TLSPH: MACHDYN's Cauchy stress -> host p, S
+                    from .engine import machdyn_stress  # noqa: PLC0415
+
+                    p, dev = machdyn_stress(np.stack([d[c] for c in sig], 1))
                 snaps.append(Snapshot(step=step, time=t, position=x, velocity=v, density=d["c_rbrho"],
                                       energy=energy, damage=np.clip(d.get("c_rbdamage", np.zeros(n)), 0, 1),
-                                      plastic_strain=d.get("c_rbeps"), eroded=eroded))
+                                      pressure=p, plastic_strain=d.get("c_rbeps"), eroded=eroded,
+                                      deviatoric_stress=dev))
             else:                   # PERI: the mass column holds the density
                 snaps.append(Snapshot(step=step, time=t, position=x, velocity=v,
                                       density=d.get("mass", np.zeros(n)), energy=np.zeros(n),
