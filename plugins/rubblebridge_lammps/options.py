@@ -109,16 +109,18 @@ class LammpsRubbleOptions(LammpsCommonOptions):
     dt_force: float = opt(0.25, ge=0.0, doc="acceleration criterion dt <= k sqrt(h/|a|) (0 = off)")
     erosion: bool = opt(True, doc="remove particles whose geometric strain exceeds the material's eps_ero")
     gravity_tolerance: float = opt(1e-3, gt=0.0, le=1.0,
-                                   doc="held self-gravity: re-evaluate the field when the estimated mass-weighted "
-                                       "rms error of the held field (relative to max |a|) exceeds half of this",
+                                   doc="held self-gravity: target mass-weighted rms error of the applied field "
+                                       "(relative to max |a|); the particles carrying the estimated error are "
+                                       "re-evaluated when the estimate exceeds 0.7 of this (rubble.py)",
                                    unit="1")
     gravity_near: float = opt(1.5, ge=0.0, le=5.0,
-                              doc="held self-gravity: radius of the near-field update of moved particles (their "
-                                  "pair terms within this radius, now or at the last evaluation); 0 = off",
+                              doc="held self-gravity: radius of the near-field update (the pair terms within this "
+                                  "radius, now or at the last evaluation, of the moved particles and their "
+                                  "neighbours); 0 = off",
                               unit="h")
     gravity_near_min: float = opt(0.02, ge=0.0, le=10.0,
-                                  doc="held self-gravity: particles moved more than this since the last "
-                                      "evaluation get the near-field update", unit="h")
+                                  doc="held self-gravity: particles moved more than this (relative to the centre of "
+                                      "mass) since their last evaluation get the near-field update", unit="h")
     gravity_refresh: float = opt(1.0, gt=0.0, le=10.0,
                                  doc="... or when the mass-weighted rms displacement (relative to the centre of "
                                      "mass) since the last evaluation exceeds this many h",
