@@ -211,3 +211,28 @@ def mark_near(targets, xn, xr, rc, hn, hr, mask):  # pragma: no cover - compiled
                                 if d2 < rc2:
                                     mask[j] = True
                             j = nxt[j]
+
+
+@numba.njit(cache=True)
+def scatter_rows(rows, ids, n):  # pragma: no cover - compiled
+    """(n, k) array with out[ids[i]] = rows[i] (0 where no row)."""
+    out = np.zeros((n, rows.shape[1]))
+    for i in range(ids.shape[0]):
+        for a in range(rows.shape[1]):
+            out[ids[i], a] = rows[i, a]
+    return out
+
+
+@numba.njit(cache=True)
+def apply_held(f, ids, scale, ramp, acc, cacc, pot, cpot, m):  # pragma: no cover - compiled
+    """f[i] = scale_i ramp (acc + cacc)[ids[i]] (N) for the local atoms; returns their energy
+    0.5 sum m_i ramp (pot + cpot)[ids[i]] (J)."""
+    e = 0.0
+    for i in range(ids.shape[0]):
+        k = ids[i]
+        s = scale[i] * ramp
+        f[i, 0] = s * (acc[k, 0] + cacc[k, 0])
+        f[i, 1] = s * (acc[k, 1] + cacc[k, 1])
+        f[i, 2] = s * (acc[k, 2] + cacc[k, 2])
+        e += m[i] * (pot[k] + cpot[k])
+    return 0.5 * ramp * e

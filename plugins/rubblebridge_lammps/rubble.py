@@ -191,9 +191,9 @@ class RefreshingGravity(GravityCoupler):
             from .gravity import allgather_by_id  # noqa: PLC0415
 
             return allgather_by_id(self.comm, tags, xl, np.zeros((self.n, 3)))
-        xn = np.zeros((self.n, 3))
-        xn[tags - 1] = xl
-        return xn
+        from . import _near  # noqa: PLC0415
+
+        return _near.scatter_rows(np.ascontiguousarray(xl), tags - 1, self.n)
 
     def _stats(self, xn):
         from . import _near  # noqa: PLC0415
@@ -367,10 +367,14 @@ class RefreshingGravity(GravityCoupler):
             f[:nlocal] = 0.0
             return
         if why is None:
+            from . import _near  # noqa: PLC0415
+
             ramp = self.gravity.ramp(self.time_fn())
-            ids = tags - 1
-            f[:nlocal] = (scale * ramp)[:, None] * (self.acc_all[ids] + self.corr_acc[ids])
-            self._local_energy = float(0.5 * ramp * np.sum(m * (self.pot_all[ids] + self.corr_pot[ids])))
+            fl = np.empty((nlocal, 3))
+            self._local_energy = float(_near.apply_held(fl, tags - 1, np.ascontiguousarray(scale), float(ramp),
+                                                        self.acc_all, self.corr_acc, self.pot_all, self.corr_pot,
+                                                        np.ascontiguousarray(m)))
+            f[:nlocal] = fl
             self.s.lmp.fix_external_set_energy_global(script.GRAVITY_FIX, self._local_energy)
             self.since += 1
             dt = time.perf_counter() - t0
@@ -415,7 +419,7 @@ class RefreshingGravity(GravityCoupler):
             allgather_by_id(self.comm, tags, np.column_stack([acc, pot]), buf)
         else:
             buf[tags - 1, :3], buf[tags - 1, 3] = acc, pot
-        self.acc_all, self.pot_all = buf[:, :3], buf[:, 3]
+        self.acc_all, self.pot_all = np.ascontiguousarray(buf[:, :3]), np.ascontiguousarray(buf[:, 3])
         self.last_acc, self.last_pot = self.acc_all, self.pot_all
 
 
