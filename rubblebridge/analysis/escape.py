@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..backends import G_SI, GravityBackend, GravityOptions, check_particles
+from ..backends import G_SI
+from ..physics.gravity import HostDirectSum, exact_gravity
 
 log = logging.getLogger("rubblebridge.analysis.escape")
 
@@ -54,19 +55,9 @@ def specific_binding_energy_erg_per_g(mass: float, radius: float, G: float = G_S
 DEFAULT = "default"
 
 
-class ExactDirectSum(GravityBackend):
-    """The host's exact O(N^2) sum (numpy, :func:`rubblebridge.physics.gravity.direct_sum`): the
-    escape diagnostic's gravity when no default or exact gravity backend is available. Not registered."""
-
-    name = "exact direct sum (host)"
-    exact = True
-    Options = GravityOptions
-
-    def compute(self, positions, masses):
-        from ..physics.gravity import direct_sum
-
-        x, m = check_particles(positions, masses)
-        return direct_sum(x, m, self.options.softening, self.options.G)
+#: the host's exact direct sum (the escape diagnostic's gravity when no default or exact
+#: gravity backend is available)
+ExactDirectSum = HostDirectSum
 
 
 def gravity_backend(name: str = DEFAULT, G: float = G_SI):
@@ -84,9 +75,7 @@ def gravity_backend(name: str = DEFAULT, G: float = G_SI):
             exact = [i.name for i in avail if getattr(i.cls, "exact", False)]
             log.warning("no default gravity backend available; using the exact direct sum %s (O(N^2)) for "
                         "escape speeds", repr(exact[0]) if exact else "of the host")
-            if not exact:
-                return ExactDirectSum(G=G)
-            name = exact[0]
+            return exact_gravity(G=G)
     cls = reg.get("gravity", name)
     return cls(cls.Options.from_mapping({"G": G}, where="gravity"))
 

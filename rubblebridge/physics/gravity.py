@@ -9,7 +9,11 @@ particles on one core), O(CHUNK_PAIRS) in memory.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+from ..backends import GravityBackend, GravityOptions, check_particles
 
 #: pairs evaluated at once (the work arrays hold 5 x CHUNK_PAIRS float64)
 CHUNK_PAIRS = 100_000
@@ -59,3 +63,34 @@ def direct_sum(positions: np.ndarray, masses: np.ndarray, softening: float = 0.0
             dd[k] *= tt
             acc[i0:i1, k] = dd[k].sum(axis=0)
     return acc * G, pot * G
+
+
+@dataclass(frozen=True)
+class HostDirectSumOptions(GravityOptions):
+    """Only the common gravity options (G, softening m^2, t_ramp s)."""
+
+
+class HostDirectSum(GravityBackend):
+    """:func:`direct_sum` as a gravity backend (exact, O(N^2), numpy; not registered): built
+    directly, e.g. ``HostDirectSum(softening=1.0, t_ramp=0.0)``. The fallback of
+    :func:`exact_gravity` and the check the verification problems apply to engines."""
+
+    name = "host-direct-sum"
+    exact = True
+    Options = HostDirectSumOptions
+
+    def compute(self, positions, masses):
+        x, m = check_particles(positions, masses)
+        return direct_sum(x, m, self.options.softening, self.options.G)
+
+
+def exact_gravity(**options) -> GravityBackend:
+    """An exact gravity backend with the common gravity ``options`` (G, softening m^2,
+    t_ramp s): the first available registered backend whose class declares ``exact = True``
+    (compiled, faster; the same numbers), else :class:`HostDirectSum`."""
+    from ..plugins import get_registry
+
+    for info in get_registry().infos("gravity"):
+        if info.available and getattr(info.cls, "exact", False):
+            return info.cls(**options)
+    return HostDirectSum(**options)

@@ -11,48 +11,18 @@ direct sum (:func:`rubblebridge.physics.gravity.direct_sum`); both give the same
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import numpy as np
 
-from ..backends import GravityBackend, GravityOptions, check_particles
 from ..model import OLIVINE, ImpactSetup, Material, Snapshot
 from ..physics import eos
-from ..physics.gravity import direct_sum
+from ..physics.gravity import HostDirectSum, exact_gravity
 from .base import Problem
 from .setups import lattice_sphere, make_setup
 
 
-@dataclass(frozen=True)
-class ExactGravityOptions(GravityOptions):
-    """Only the common gravity options (G, softening m^2, t_ramp s)."""
-
-
-class ExactGravity(GravityBackend):
-    """Exact O(N^2) softened self-gravity owned by the host (numpy, no plugin; about 50 ms
-    for 1.4e3 particles on one core, ~6x a compiled loop). Not registered; built
-    directly, e.g. ``ExactGravity(softening=1.0, t_ramp=0.0)``."""
-
-    name = "host-direct-sum"
-    exact = True
-    Options = ExactGravityOptions
-
-    def compute(self, positions, masses):
-        x, m = check_particles(positions, masses)
-        return direct_sum(x, m, self.options.softening, self.options.G)
-
-
-def exact_gravity(**options) -> GravityBackend:
-    """An exact gravity backend built with the common gravity ``options`` (G, softening m^2,
-    t_ramp s): the first available registered backend (by name) whose class declares
-    ``exact = True`` (:class:`~rubblebridge.backends.GravityBackend`), else
-    :class:`ExactGravity`."""
-    from ..plugins import get_registry
-
-    for info in get_registry().infos("gravity"):
-        if info.available and getattr(info.cls, "exact", False):
-            return info.cls(**options)
-    return ExactGravity(**options)
+#: the host's exact direct sum as a backend (the name the verification suite has used)
+ExactGravity = HostDirectSum
 
 
 class LithostaticSphereProblem(Problem):
