@@ -62,6 +62,18 @@ def make_setup(pos, dx, material: Material, *, velocity=None, h=None, energy=Non
                        periodic=periodic, box=box)
 
 
+def centre_plane_momentum(snapshots, setup, layer: np.ndarray, nx: int, dx: float,
+                          width: int = COLUMN_WIDTH) -> tuple[np.ndarray, np.ndarray, float]:
+    """For a column of ``nx`` layers: (times s, x-momentum of the half x >= the centre plane
+    kg m/s per snapshot, the column's cross-section m^2). The impulse transmitted across the
+    centre plane per area is (P[0] - P) / area, from masses and velocities only."""
+    m = np.asarray(setup.body.mass)
+    right = layer >= nx // 2
+    ts = np.array([s.time for s in snapshots])
+    P = np.array([float(np.sum(m[right] * s.velocity[right, 0])) for s in snapshots])
+    return ts, P, (width * dx) ** 2
+
+
 def layer_means(values: np.ndarray, layer: np.ndarray, nx: int) -> np.ndarray:
     cnt = np.bincount(layer, minlength=nx)
     return np.bincount(layer, weights=values, minlength=nx) / np.maximum(cnt, 1)

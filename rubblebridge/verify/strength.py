@@ -40,7 +40,7 @@ from ..physics import damage as dmg
 from ..physics import eos
 from ..physics import strength as stren
 from .base import Problem, Unsupported
-from .setups import COLUMN_WIDTH, H_OVER_DX, column, layer_means, make_setup
+from .setups import COLUMN_WIDTH, H_OVER_DX, centre_plane_momentum, column, layer_means, make_setup
 
 
 class UniaxialStrainProblem(Problem):
@@ -224,11 +224,7 @@ class DamagedTensionProblem(UniaxialStrainProblem):
         return s, o, g
 
     def evaluate(self, snapshots, result, setup):
-        m = np.asarray(setup.body.mass)
-        right = self.layer >= self.nx // 2
-        area = (COLUMN_WIDTH * self.dx) ** 2
-        ts = np.array([s.time for s in snapshots])
-        P = np.array([float(np.sum(m[right] * s.velocity[right, 0])) for s in snapshots])
+        ts, P, area = centre_plane_momentum(snapshots, setup, self.layer, self.nx, self.dx)
         K = self.material().bulk_modulus
         # EOS tension impulse: int_0^t K eps(t') dt', eps = ln(1 + eps_dot0 t')
         tt = np.linspace(0.0, ts[-1], 2001)

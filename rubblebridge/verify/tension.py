@@ -42,7 +42,7 @@ from ..physics import damage as dmg
 from ..physics import eos
 from ..physics import strength as stren
 from .base import Problem
-from .setups import COLUMN_WIDTH, H_OVER_DX, column, make_setup
+from .setups import COLUMN_WIDTH, H_OVER_DX, centre_plane_momentum, column, make_setup
 
 
 def uniaxial_extension_path(mat: Material, eps_dot0: float, t_end: float, n: int = 20000) -> dict[str, np.ndarray]:
@@ -123,11 +123,7 @@ class IntactTensionProblem(Problem):
         return pa
 
     def evaluate(self, snapshots, result, setup):
-        m = np.asarray(setup.body.mass)
-        right = self.layer >= self.nx // 2
-        area = (COLUMN_WIDTH * self.dx) ** 2
-        ts = np.array([s.time for s in snapshots])
-        P = np.array([float(np.sum(m[right] * s.velocity[right, 0])) for s in snapshots])
+        ts, P, area = centre_plane_momentum(snapshots, setup, self.layer, self.nx, self.dx)
         J = (P[0] - P) / area
         ex = self.expected()
         J_exp = np.interp(ts, ex["t_s"], ex["J_Pa_s"])
