@@ -33,9 +33,21 @@ from rubblebridge.model import (Aggregate, Body, ImpactSetup, OLIVINE, PROJECTIL
 from rubblebridge.reaccumulate import HandOff, Reaccumulation, bound_to_largest
 
 __all__ = ["G", "AggregatorConformance", "FillerConformance", "GravityConformance", "ReaccumulatorConformance",
-           "SolverConformance", "homologous_cloud", "small_pebbles", "sphere_excised", "tiny_impact"]
+           "SolverConformance", "backends_plugin", "homologous_cloud", "small_pebbles", "sphere_excised",
+           "tiny_impact"]
 
 G = 6.674e-11
+
+
+def backends_plugin(*classes):
+    """A plugin object registering ``classes`` (``build_registry(extra_plugins=[...])``): to
+    test backends in-process, without an installed entry point."""
+    class Plugin:
+        @rubblebridge.hookimpl
+        def rubblebridge_add_backends(self, register):
+            for c in classes:
+                register.add(c)
+    return Plugin()
 
 
 class _Base:

@@ -20,6 +20,7 @@ from rubblebridge.backends import (FillerBackend, FillerOptions, GravityBackend,
 from rubblebridge.errors import InputError, PluginError, RubbleBridgeError, Unsupported
 from rubblebridge.options import Options, opt
 from rubblebridge.plugins import build_registry, get_registry
+from rubblebridge.testing import backends_plugin
 
 DATA = Path(__file__).parent / "data"
 
@@ -128,13 +129,7 @@ class BadGravity(GravityBackend):
         raise AssertionError
 
 
-def _plugin(*classes):
-    class P:
-        @rubblebridge.hookimpl
-        def rubblebridge_add_backends(self, register):
-            for c in classes:
-                register.add(c)
-    return P()
+_plugin = backends_plugin
 
 
 def test_registry_refuses_options_outside_the_role_base():

@@ -15,6 +15,7 @@ from rubblebridge import cli, plugins, runfile
 from rubblebridge.backends import GravityBackend, GravityOptions
 from rubblebridge.errors import InputError, PluginError, RubbleBridgeError
 from rubblebridge.plugins import build_registry
+from rubblebridge.testing import backends_plugin
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -162,13 +163,7 @@ def _gravity(name, priority, requires=()):
                                                  "compute": lambda self, x, m: None})
 
 
-def _plugin(*classes):
-    class P:
-        @rubblebridge.hookimpl
-        def rubblebridge_add_backends(self, register):
-            for c in classes:
-                register.add(c)
-    return P()
+_plugin = backends_plugin
 
 
 def test_default_is_the_available_backend_of_highest_priority():
