@@ -38,9 +38,12 @@ others) exceeds ``FULL_FACTOR`` (3) x tolerance, when more than ``NEAR_MAX`` (5 
 particles need the near-field update, when the mass-weighted rms displacement
 exceeds ``gravity_refresh`` h (default 1), any particle moved more than ``gravity_refresh_max``
 h (default 10), or after ``gravity_refresh_steps`` steps (default 500; 1 = every step).
-Bound: actual / estimated error measured after the corrections on impacts: median 0.7-1.2,
-max 1.46 (2e3 particles) and 3.8 (1e5, where the estimate is small): the actual rms error is
-<= ~TRIGGER x 1.46 x tolerance where the smooth estimate dominates (README for the 1e5 numbers).
+Bound: the held field is used only while the estimate is <= 0.7 tolerance; measured actual /
+estimated error after the corrections: median 0.7-1.3; max 1.46 on a 2e3-particle impact (so
+<= ~1.0 tolerance there, tested), but up to 37 on the 1e5 impact once the body is disrupted
+(the uniform-sphere gradient no longer describes the debris), where the sampled applied-field
+error was mean 5.5e-4, max 4.1e-3 of max |a| over 2.5 sound crossings (without the
+corrections: max 7.0e-2). Cost: a held call is O(N) plus ~10 us per corrected particle.
 Every rank knows all positions each step (allgathered), so the decision needs no reduction and
 is the same on every rank. Tested in tests/test_lammps_rubble.py; measured on impacts with
 benchmarks/lammps_rubble.py.
