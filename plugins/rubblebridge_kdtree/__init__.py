@@ -82,6 +82,7 @@ import numpy as np
 import rubblebridge
 from rubblebridge.backends import GravityBackend, GravityOptions, check_particles, check_targets
 from rubblebridge.options import opt
+from rubblebridge.threads import numba_threads_at_most
 
 log = logging.getLogger("rubblebridge.kdtree")
 
@@ -172,18 +173,10 @@ def _thread_budget(n: int):
     numba's OpenMP layer an oversubscribed machine (several runs at once) makes
     every parallel launch spin: measured 30x slower for a 250-pebble
     aggregation beside another run on 2 cores."""
-    import numba
+    import numba  # noqa: F401 - loaded, so the limit applies to the first call too
 
-    have = numba.get_num_threads()
-    want = max(1, min(have, n // MIN_PARTICLES_PER_THREAD))
-    if want == have:
+    with numba_threads_at_most(n // MIN_PARTICLES_PER_THREAD):
         yield
-        return
-    numba.set_num_threads(want)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(have)
 
 
 def tree_depth(n: int, n_emax: int) -> int:

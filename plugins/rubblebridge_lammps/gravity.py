@@ -26,12 +26,13 @@ force written is rmass * a in both cases.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import sys
 import time
 
 import numpy as np
+
+from rubblebridge.threads import numba_threads_at_most
 
 from . import _mpi, script
 
@@ -45,23 +46,7 @@ def _node_share(comm) -> int:
     return max(1, min(aff, (os.cpu_count() or 1) // local))
 
 
-@contextlib.contextmanager
-def _threads(n: int):
-    """At most n numba threads inside (when numba is loaded); restored after."""
-    numba = sys.modules.get("numba")
-    if numba is None:
-        yield
-        return
-    have = numba.get_num_threads()
-    want = max(1, min(have, n))
-    if want == have:
-        yield
-        return
-    numba.set_num_threads(want)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(have)
+_threads = numba_threads_at_most
 
 
 def allgather_by_id(comm, tags: np.ndarray, cols: np.ndarray, out: np.ndarray) -> np.ndarray:
