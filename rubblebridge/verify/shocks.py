@@ -54,16 +54,17 @@ class PlanarShockProblem(Problem):
         f = (vx[k] - 0.5 * self.up) / (vx[k] - vx[k + 1])
         return float(xl[k] + f * (xl[k + 1] - xl[k])), k
 
-    def evaluate(self, snapshots, result, setup):
+    def front_speed(self, snapshots) -> float:
+        """Speed (m/s, lab frame) of the front position :meth:`front` fitted linearly over the
+        snapshots after a quarter of the run (NaN with fewer than 3)."""
         t_end = snapshots[-1].time
-        ts, xs = [], []
-        for snap in snapshots:
-            if snap.time < 0.25 * t_end:
-                continue
-            x, _ = self.front(snap)
-            ts.append(snap.time)
-            xs.append(x)
-        us = np.polyfit(ts, xs, 1)[0] if len(ts) >= 3 else np.nan
+        late = [snap for snap in snapshots if snap.time >= 0.25 * t_end]
+        if len(late) < 3:
+            return float("nan")
+        return float(np.polyfit([snap.time for snap in late], [self.front(snap)[0] for snap in late], 1)[0])
+
+    def evaluate(self, snapshots, result, setup):
+        us = self.front_speed(snapshots)
         final = snapshots[-1]
         _, k = self.front(final)
         lo, hi = self.n_piston + 6, k - 8
@@ -140,15 +141,7 @@ class PlanarShock5(PlanarShockProblem):
         return float(xl[k] + f * (xl[k + 1] - xl[k])), k
 
     def evaluate(self, snapshots, result, setup):
-        t_end = snapshots[-1].time
-        ts, xs = [], []
-        for snap in snapshots:
-            if snap.time < 0.25 * t_end:
-                continue
-            x, _ = self.front(snap)
-            ts.append(snap.time)
-            xs.append(x)
-        us = np.polyfit(ts, xs, 1)[0] + self.up if len(ts) >= 3 else np.nan
+        us = self.front_speed(snapshots) + self.up   # shock speed relative to the incoming material
         final = snapshots[-1]
         _, k = self.front(final)
         lo, hi = self.nx + 6, k - 8
