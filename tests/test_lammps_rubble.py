@@ -296,6 +296,52 @@ def test_near_field_update_equals_the_pair_difference():
             assert np.abs(wrong - da[k]).max() > 0.05 * np.abs(da[k]).max()
 
 
+
+def test_near_field_movers_equal_the_pair_difference():
+    """_near.near_movers (the held field's correction as run): every pair with a moved particle,
+    within rc now or in the mover's reference configuration (two configurations, by group), added
+    to the mover and, opposite, to a non-moving partner, against a brute-force double loop to
+    round-off. Broken on purpose: without the partners' terms the answer is off."""
+    from rubblebridge_lammps import _near
+
+    rng = np.random.default_rng(5)
+    n, rc, zeta, g = 400, 1.0, 1e-6, 6.674e-11
+    x0 = rng.uniform(0.0, 6.0, (n, 3))               # reference of group 0 (the full evaluation)
+    x1 = x0 + rng.normal(0.0, 0.02, x0.shape)        # reference of group 1 (a partial one)
+    xn = x1 + rng.normal(0.0, 0.02, x0.shape)
+    movers = np.array([3, 7, 8, 250, 251])
+    xn[movers] += rng.normal(0.0, 0.1, (len(movers), 3))
+    xn[7] += (1.2, 0.0, 0.0)   # leaves its old neighbours
+    group = (np.arange(n) % 3 == 0).astype(np.int8)
+    m = rng.uniform(1.0, 2.0, n)
+    acc, pot = np.zeros((n, 3)), np.zeros(n)
+    h = [_near.spatial_hash(x, rc) for x in (xn, x0, x1)]
+    count = _near.near_movers(movers, group, xn, x0, x1, m, zeta, rc, h[0], h[1], h[2], g, acc, pot)
+
+    def unit(x, i, j):
+        dx = x[j] - x[i]
+        r2 = dx @ dx + zeta
+        return dx / r2**1.5, -1.0 / np.sqrt(r2)
+
+    ea, ep, own = np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3))
+    refs, moved = (x0, x1), np.isin(np.arange(n), movers)
+    for i in movers:
+        xr = refs[group[i]]
+        for j in range(n):
+            if j != i and (np.linalg.norm(xn[j] - xn[i]) < rc or np.linalg.norm(xr[j] - xr[i]) < rc):
+                (un, pn), (ur, pr) = unit(xn, i, j), unit(xr, i, j)
+                ea[i] += g * m[j] * (un - ur)
+                own[i] += g * m[j] * (un - ur)
+                ep[i] += g * m[j] * (pn - pr)
+                if not moved[j]:
+                    ur, pr = unit(refs[group[j]], i, j)
+                    ea[j] -= g * m[i] * (un - ur)
+                    ep[j] += g * m[i] * (pn - pr)
+    np.testing.assert_allclose(acc, ea, rtol=0, atol=1e-12 * np.abs(ea).max())
+    np.testing.assert_allclose(pot, ep, rtol=0, atol=1e-12 * np.abs(ep).max())
+    assert count == np.count_nonzero(np.abs(ep) > 0) > 2 * len(movers)
+    assert np.abs(own - ea).max() > 0.1 * np.abs(ea).max()   # broken on purpose: the movers' own terms only
+
 def small_impact(radius_dx: float = 9.0, rp: float = 1.0, speed: float = 5000.0, seed: int = 1):
     """~2100-particle porous sphere (30 % of the sites removed) hit at 5 km/s by a 7-particle
     projectile (0.3 % of the mass: as the 1e5 body's 3 dx projectile is 0.1 %), h = dx."""

@@ -119,6 +119,101 @@ def near_delta(targets, xn, xr, m, zeta, rc, hn, hr):  # pragma: no cover - comp
     return da, dp
 
 
+@numba.njit(cache=True, inline="always")
+def _unit(x, i, j, zeta):  # pragma: no cover - compiled
+    """x_ij / (|x_ij|^2 + zeta)^(3/2) and -1 / sqrt(|x_ij|^2 + zeta) (x_ij = x_j - x_i)."""
+    dx = x[j, 0] - x[i, 0]
+    dy = x[j, 1] - x[i, 1]
+    dz = x[j, 2] - x[i, 2]
+    r2 = dx * dx + dy * dy + dz * dz + zeta
+    if r2 <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    rinv = 1.0 / np.sqrt(r2)
+    r3 = rinv * rinv * rinv
+    return r3 * dx, r3 * dy, r3 * dz, -rinv
+
+
+@numba.njit(cache=True)
+def near_movers(movers, group, xn, xr0, xr1, m, zeta, rc, hn, hr0, hr1, g, acc, pot):  # pragma: no cover
+    """Near pair corrections driven by the moved particles only (adds into acc (N, 3) m/s^2 and
+    pot (N,) J/kg, times g = G): every pair (i, j) with i in ``movers`` (indices) and |x_ij| < rc
+    now or in i's reference configuration changes a_i by g m_j [x_ij / r^3]_now - [.]_ref (as
+    :func:`near_delta`), and, when j is not a mover, a_j by the opposite pair term g m_i (j's
+    reference configuration). Pairs of two non-movers are left out: both moved < near_min.
+    group[i] (0/1) picks the reference configuration xr0/xr1 (hash hr0/hr1) of particle i.
+    Returns the number of particles corrected. Serial: same input, same sums."""
+    n = xn.shape[0]
+    is_mover = np.zeros(n, dtype=np.bool_)
+    for t in range(movers.shape[0]):
+        is_mover[movers[t]] = True
+    touched = np.zeros(n, dtype=np.bool_)
+    count = movers.shape[0]
+    rc2 = rc * rc
+    headn, nxtn, celln = hn[0], hn[1], hn[2]
+    nbn = headn.shape[0]
+    for t in range(movers.shape[0]):
+        i = movers[t]
+        gi = group[i]
+        xri = xr0 if gi == 0 else xr1
+        xro = xr1 if gi == 0 else xr0
+        headr, nxtr, cellr = (hr0[0], hr0[1], hr0[2]) if gi == 0 else (hr1[0], hr1[1], hr1[2])
+        nbr = headr.shape[0]
+        mi = m[i]
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        p = 0.0
+        for pas in range(2):   # 0: neighbours now; 1: neighbours in i's reference that are not now
+            if pas == 0:
+                c0, c1, c2 = celln[i, 0], celln[i, 1], celln[i, 2]
+            else:
+                c0, c1, c2 = cellr[i, 0], cellr[i, 1], cellr[i, 2]
+            for ox in range(-1, 2):
+                for oy in range(-1, 2):
+                    for oz in range(-1, 2):
+                        cx, cy, cz = c0 + ox, c1 + oy, c2 + oz
+                        if pas == 0:
+                            j = headn[_bucket(cx, cy, cz, nbn)]
+                        else:
+                            j = headr[_bucket(cx, cy, cz, nbr)]
+                        while j >= 0:
+                            if pas == 0:
+                                ok = celln[j, 0] == cx and celln[j, 1] == cy and celln[j, 2] == cz
+                            else:
+                                ok = cellr[j, 0] == cx and cellr[j, 1] == cy and cellr[j, 2] == cz
+                            if ok and j != i:
+                                d2n = 0.0
+                                d2r = 0.0
+                                for a in range(3):
+                                    d2n += (xn[j, a] - xn[i, a]) ** 2
+                                    d2r += (xri[j, a] - xri[i, a]) ** 2
+                                take = d2n < rc2 if pas == 0 else (d2r < rc2 and not d2n < rc2)
+                                if take:
+                                    ux, uy, uz, up = _unit(xn, i, j, zeta)
+                                    vx, vy, vz, vp = _unit(xri, i, j, zeta)
+                                    mj = m[j]
+                                    ax += mj * (ux - vx)
+                                    ay += mj * (uy - vy)
+                                    az += mj * (uz - vz)
+                                    p += mj * (up - vp)
+                                    if not is_mover[j]:
+                                        if group[j] != gi:
+                                            vx, vy, vz, vp = _unit(xro, i, j, zeta)
+                                        acc[j, 0] -= g * mi * (ux - vx)
+                                        acc[j, 1] -= g * mi * (uy - vy)
+                                        acc[j, 2] -= g * mi * (uz - vz)
+                                        pot[j] += g * mi * (up - vp)
+                                        if not touched[j]:
+                                            touched[j] = True
+                                            count += 1
+                            j = nxtn[j] if pas == 0 else nxtr[j]
+        acc[i, 0] += g * ax
+        acc[i, 1] += g * ay
+        acc[i, 2] += g * az
+        pot[i] += g * p
+    return count
+
+
 @numba.njit(cache=True)
 def held_stats(xn, x_rel, m, R, GM, amax):  # pragma: no cover - compiled
     """One pass over all particles: the centre of mass cm (3,) of xn, the displacements

@@ -286,8 +286,9 @@ class RefreshingGravity(GravityCoupler):
 
     def _near(self, xn, d) -> None:
         """Corrections of the held field (into corr_acc, corr_pot, no ramp): the point-mass field's
-        change for the particles outside the body, the near pair terms' change for every particle
-        moved > near_min (against its own reference configuration)."""
+        change for the particles outside the body, the near pair terms' change of every pair with a
+        particle moved > near_min (against each one's reference configuration; pairs of two
+        particles that moved less are left out)."""
         from . import _near  # noqa: PLC0415
 
         t0 = time.perf_counter()
@@ -298,38 +299,22 @@ class RefreshingGravity(GravityCoupler):
             self.corr_pot[:] = 0.0
         if self.smooth:
             _near.outside_delta(xn, self.x_rel, self._cm, self.R, self.GM, 1.0, self.corr_acc)
-        movers = d > self.near_min
-        if self.rc > 0 and movers.any():
+        movers = np.flatnonzero(d > self.near_min)
+        if self.rc > 0 and len(movers):
+            # the pairs of each mover (now or in its reference configuration), added to the mover
+            # and, opposite, to its non-moving partner: cost ~ movers x neighbours, not hit x neighbours
             hn = _near.spatial_hash(xn, self.rc)
             zeta = float(getattr(self.gravity.options, "softening", 0.0))
             if self._hash_full is None:
                 self._hash_full = _near.spatial_hash(self.x_ref, self.rc)
-            hit = movers.copy()   # the movers and every particle near a mover (now or then): its pairs changed
-            _near.mark_near(np.flatnonzero(movers), xn, self.x_ref, self.rc, hn, self._hash_full, hit)
-            if self.part is not None:
+            if self.part is None:
+                group, xr1, hr1 = np.zeros(self.n, dtype=np.int8), self.x_ref, self._hash_full
+            else:
                 if self._hash_part is None:
                     self._hash_part = _near.spatial_hash(self.x_part, self.rc)
-                _near.mark_near(np.flatnonzero(movers & self.part), xn, self.x_part, self.rc, hn, self._hash_part,
-                                hit)
-            groups = [(hit if self.part is None else hit & ~self.part, "full")]
-            if self.part is not None:
-                groups.append((hit & self.part, "part"))
-            for sel, which in groups:
-                ids = np.flatnonzero(sel)
-                if not len(ids):
-                    continue
-                if which == "full":
-                    if self._hash_full is None:
-                        self._hash_full = _near.spatial_hash(self.x_ref, self.rc)
-                    xr, hr = self.x_ref, self._hash_full
-                else:
-                    if self._hash_part is None:
-                        self._hash_part = _near.spatial_hash(self.x_part, self.rc)
-                    xr, hr = self.x_part, self._hash_part
-                da, dp = _near.near_delta(ids, xn, xr, self.M, zeta, self.rc, hn, hr)
-                self.corr_acc[ids] += self.G * da
-                self.corr_pot[ids] += self.G * dp
-                self.near_updates += len(ids)
+                group, xr1, hr1 = self.part.astype(np.int8), self.x_part, self._hash_part
+            self.near_updates += int(_near.near_movers(movers, group, xn, self.x_ref, xr1, self.M, zeta, self.rc, hn,
+                                                       self._hash_full, hr1, self.G, self.corr_acc, self.corr_pot))
         self.near_seconds += time.perf_counter() - t0
 
     def applied(self) -> np.ndarray | None:
