@@ -177,35 +177,35 @@ def near_movers(movers, group, xn, xr0, xr1, m, zeta, rc, hn, hr0, hr1, g, acc, 
                         else:
                             j = headr[_bucket(cx, cy, cz, nbr)]
                         while j >= 0:
+                            # distance first, the cell test (distinct cells sharing a bucket) only
+                            # for the ~15 % within rc: fewer scattered reads per candidate
                             if pas == 0:
-                                ok = celln[j, 0] == cx and celln[j, 1] == cy and celln[j, 2] == cz
+                                d2n = (xn[j, 0] - xn[i, 0]) ** 2 + (xn[j, 1] - xn[i, 1]) ** 2 + (xn[j, 2] - xn[i, 2]) ** 2
+                                take = d2n < rc2 and celln[j, 0] == cx and celln[j, 1] == cy and celln[j, 2] == cz
                             else:
-                                ok = cellr[j, 0] == cx and cellr[j, 1] == cy and cellr[j, 2] == cz
-                            if ok and j != i:
-                                d2n = 0.0
-                                d2r = 0.0
-                                for a in range(3):
-                                    d2n += (xn[j, a] - xn[i, a]) ** 2
-                                    d2r += (xri[j, a] - xri[i, a]) ** 2
-                                take = d2n < rc2 if pas == 0 else (d2r < rc2 and not d2n < rc2)
+                                d2r = (xri[j, 0] - xri[i, 0]) ** 2 + (xri[j, 1] - xri[i, 1]) ** 2 + (xri[j, 2] - xri[i, 2]) ** 2
+                                take = d2r < rc2 and cellr[j, 0] == cx and cellr[j, 1] == cy and cellr[j, 2] == cz
                                 if take:
-                                    ux, uy, uz, up = _unit(xn, i, j, zeta)
-                                    vx, vy, vz, vp = _unit(xri, i, j, zeta)
-                                    mj = m[j]
-                                    ax += mj * (ux - vx)
-                                    ay += mj * (uy - vy)
-                                    az += mj * (uz - vz)
-                                    p += mj * (up - vp)
-                                    if not is_mover[j]:
-                                        if group[j] != gi:
-                                            vx, vy, vz, vp = _unit(xro, i, j, zeta)
-                                        acc[j, 0] -= g * mi * (ux - vx)
-                                        acc[j, 1] -= g * mi * (uy - vy)
-                                        acc[j, 2] -= g * mi * (uz - vz)
-                                        pot[j] += g * mi * (up - vp)
-                                        if not touched[j]:
-                                            touched[j] = True
-                                            count += 1
+                                    d2n = (xn[j, 0] - xn[i, 0]) ** 2 + (xn[j, 1] - xn[i, 1]) ** 2 + (xn[j, 2] - xn[i, 2]) ** 2
+                                    take = not d2n < rc2
+                            if take and j != i:
+                                ux, uy, uz, up = _unit(xn, i, j, zeta)
+                                vx, vy, vz, vp = _unit(xri, i, j, zeta)
+                                mj = m[j]
+                                ax += mj * (ux - vx)
+                                ay += mj * (uy - vy)
+                                az += mj * (uz - vz)
+                                p += mj * (up - vp)
+                                if not is_mover[j]:
+                                    if group[j] != gi:
+                                        vx, vy, vz, vp = _unit(xro, i, j, zeta)
+                                    acc[j, 0] -= g * mi * (ux - vx)
+                                    acc[j, 1] -= g * mi * (uy - vy)
+                                    acc[j, 2] -= g * mi * (uz - vz)
+                                    pot[j] += g * mi * (up - vp)
+                                    if not touched[j]:
+                                        touched[j] = True
+                                        count += 1
                             j = nxtn[j] if pas == 0 else nxtr[j]
         acc[i, 0] += g * ax
         acc[i, 1] += g * ay
