@@ -20,9 +20,10 @@ rms), 68 % of it on the 1.4 % of the mass moving > 200 m/s, 28 % on the projecti
 the mass), the bulk 1.4e-4; it is the granular near field of the (unsoftened) point masses:
 the body's smooth tidal term changes it by < 1 %. So each held step corrects the held field
 
-* of every particle moved more than ``gravity_near_min`` h since its last evaluation, and of
-  every particle within ``gravity_near`` h of one (now or then), by the change of its pair
-  terms with the particles within ``gravity_near`` h of it, now or then (:mod:`._near`);
+* by the change of every pair term with a particle moved more than ``gravity_near_min`` h
+  since its last evaluation (a mover) and within ``gravity_near`` h of it, now or then: added to
+  the mover and, opposite, to its partner when that one moved less; pairs of two such slow
+  particles are left out (``_near.near_movers``: cost ~ movers x neighbours);
 * of the particles outside the body (radius R of the uniform sphere of its inertia,
   R^2 = 5/3 <r^2>_m) then and now, by the change of the body's point-mass field.
 
