@@ -262,41 +262,6 @@ def test_gravity_refresh_against_every_step(tmp_path):
         assert np.abs(sa.position - sb.position).max() < 1e-6 * 10.0
 
 
-def test_near_field_update_equals_the_pair_difference():
-    """_near.near_delta: the change of the pair terms within rc now or at t_ref, against a brute
-    force double loop; the pairs that were within rc only at t_ref count (without them the
-    answer is off)."""
-    from rubblebridge_lammps import _near
-
-    rng = np.random.default_rng(5)
-    xr = rng.uniform(0.0, 6.0, (400, 3))
-    xn = xr + rng.normal(0.0, 0.05, xr.shape)
-    xn[7] += (1.2, 0.0, 0.0)   # leaves its old neighbours
-    m = rng.uniform(1.0, 2.0, 400)
-    rc, zeta = 1.0, 1e-6
-    tg = np.array([7, 3, 250])
-
-    def terms(x, i, js):
-        dx = x[js] - x[i]
-        r2 = np.sum(dx * dx, 1) + zeta
-        return (m[js, None] * dx / r2[:, None] ** 1.5).sum(0), -(m[js] / np.sqrt(r2)).sum()
-
-    da, dp = _near.near_delta(tg, xn, xr, m, zeta, rc, _near.spatial_hash(xn, rc), _near.spatial_hash(xr, rc))
-    for k, i in enumerate(tg):
-        near_now = np.linalg.norm(xn - xn[i], axis=1) < rc
-        near_ref = np.linalg.norm(xr - xr[i], axis=1) < rc
-        js = np.flatnonzero((near_now | near_ref) & (np.arange(400) != i))
-        an, pn = terms(xn, i, js)
-        ar, pr = terms(xr, i, js)
-        np.testing.assert_allclose(da[k], an - ar, rtol=1e-12, atol=1e-12 * np.abs(an).max())
-        assert dp[k] == pytest.approx(pn - pr, rel=1e-12)
-        if i == 7:   # broken on purpose: the neighbours of now only
-            js_now = np.flatnonzero(near_now & (np.arange(400) != i))
-            wrong = terms(xn, i, js_now)[0] - terms(xr, i, js_now)[0]
-            assert np.abs(wrong - da[k]).max() > 0.05 * np.abs(da[k]).max()
-
-
-
 def test_near_field_movers_equal_the_pair_difference():
     """_near.near_movers (the held field's correction as run): every pair with a moved particle,
     within rc now or in the mover's reference configuration (two configurations, by group), added

@@ -48,78 +48,6 @@ def spatial_hash(x, rc):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _pair(xa, xb, i, j, mj, zeta):  # pragma: no cover - compiled
-    dx = xa[j, 0] - xa[i, 0]
-    dy = xa[j, 1] - xa[i, 1]
-    dz = xa[j, 2] - xa[i, 2]
-    r2 = dx * dx + dy * dy + dz * dz + zeta
-    if r2 <= 0.0:
-        return 0.0, 0.0, 0.0, 0.0
-    rinv = 1.0 / np.sqrt(r2)
-    mr = mj * rinv
-    mr3 = mr * rinv * rinv
-    return mr3 * dx, mr3 * dy, mr3 * dz, -mr
-
-
-@numba.njit(cache=True)
-def near_delta(targets, xn, xr, m, zeta, rc, hn, hr):  # pragma: no cover - compiled
-    """(k, 3) delta a / G and (k,) delta phi / G of the particles ``targets`` (see module doc).
-    xn, xr: (N, 3) positions now and at t_ref; hn, hr: :func:`spatial_hash` of each."""
-    k = targets.shape[0]
-    da = np.zeros((k, 3))
-    dp = np.zeros(k)
-    rc2 = rc * rc
-    headn, nxtn, celln = hn[0], hn[1], hn[2]
-    headr, nxtr, cellr = hr[0], hr[1], hr[2]
-    nbn = headn.shape[0]
-    nbr = headr.shape[0]
-    for t in range(k):
-        i = targets[t]
-        ax = 0.0
-        ay = 0.0
-        az = 0.0
-        p = 0.0
-        for pas in range(2):   # 0: neighbours now; 1: neighbours at t_ref that are not neighbours now
-            if pas == 0:
-                c0, c1, c2 = celln[i, 0], celln[i, 1], celln[i, 2]
-            else:
-                c0, c1, c2 = cellr[i, 0], cellr[i, 1], cellr[i, 2]
-            for ox in range(-1, 2):
-                for oy in range(-1, 2):
-                    for oz in range(-1, 2):
-                        cx, cy, cz = c0 + ox, c1 + oy, c2 + oz
-                        if pas == 0:
-                            j = headn[_bucket(cx, cy, cz, nbn)]
-                        else:
-                            j = headr[_bucket(cx, cy, cz, nbr)]
-                        while j >= 0:
-                            if pas == 0:
-                                ok = celln[j, 0] == cx and celln[j, 1] == cy and celln[j, 2] == cz
-                            else:
-                                ok = cellr[j, 0] == cx and cellr[j, 1] == cy and cellr[j, 2] == cz
-                            if ok and j != i:
-                                d2n = 0.0
-                                d2r = 0.0
-                                for a in range(3):
-                                    d2n += (xn[j, a] - xn[i, a]) ** 2
-                                    d2r += (xr[j, a] - xr[i, a]) ** 2
-                                take = d2n < rc2 if pas == 0 else (d2r < rc2 and not d2n < rc2)
-                                if take:
-                                    fx, fy, fz, fp = _pair(xn, xn, i, j, m[j], zeta)
-                                    gx, gy, gz, gp = _pair(xr, xr, i, j, m[j], zeta)
-                                    ax += fx - gx
-                                    ay += fy - gy
-                                    az += fz - gz
-                                    p += fp - gp
-                            j = nxtn[j] if pas == 0 else nxtr[j]
-        da[t, 0] = ax
-        da[t, 1] = ay
-        da[t, 2] = az
-        dp[t] = p
-    return da, dp
-
-
-@numba.njit(cache=True, inline="always")
 def _unit(x, i, j, zeta):  # pragma: no cover - compiled
     """x_ij / (|x_ij|^2 + zeta)^(3/2) and -1 / sqrt(|x_ij|^2 + zeta) (x_ij = x_j - x_i)."""
     dx = x[j, 0] - x[i, 0]
@@ -138,7 +66,7 @@ def near_movers(movers, group, xn, xr0, xr1, m, zeta, rc, hn, hr0, hr1, g, acc, 
     """Near pair corrections driven by the moved particles only (adds into acc (N, 3) m/s^2 and
     pot (N,) J/kg, times g = G): every pair (i, j) with i in ``movers`` (indices) and |x_ij| < rc
     now or in i's reference configuration changes a_i by g m_j [x_ij / r^3]_now - [.]_ref (as
-    :func:`near_delta`), and, when j is not a mover, a_j by the opposite pair term g m_i (j's
+    the pair-term difference of the module docstring), and, when j is not a mover, a_j by the opposite pair term g m_i (j's
     reference configuration). Pairs of two non-movers are left out: both moved < near_min.
     group[i] (0/1) picks the reference configuration xr0/xr1 (hash hr0/hr1) of particle i.
     Returns the number of particles corrected. Serial: same input, same sums."""
@@ -281,31 +209,6 @@ def outside_delta(xn, x_rel, cm, R, GM, ramp, corr):  # pragma: no cover - compi
             corr[i, 0] += ramp * (-fa * p0 + fb * x_rel[i, 0])
             corr[i, 1] += ramp * (-fa * p1 + fb * x_rel[i, 1])
             corr[i, 2] += ramp * (-fa * p2 + fb * x_rel[i, 2])
-
-
-@numba.njit(cache=True)
-def mark_near(targets, xn, xr, rc, hn, hr, mask):  # pragma: no cover - compiled
-    """mask[j] = True for every j within rc of a particle of ``targets`` now (hash hn of xn) or at
-    t_ref (hash hr of xr): the particles whose near pair terms changed because a target moved."""
-    rc2 = rc * rc
-    for pas in range(2):
-        x = xn if pas == 0 else xr
-        head, nxt, cell = (hn[0], hn[1], hn[2]) if pas == 0 else (hr[0], hr[1], hr[2])
-        nb = head.shape[0]
-        for t in range(targets.shape[0]):
-            i = targets[t]
-            mask[i] = True
-            for ox in range(-1, 2):
-                for oy in range(-1, 2):
-                    for oz in range(-1, 2):
-                        cx, cy, cz = cell[i, 0] + ox, cell[i, 1] + oy, cell[i, 2] + oz
-                        j = head[_bucket(cx, cy, cz, nb)]
-                        while j >= 0:
-                            if cell[j, 0] == cx and cell[j, 1] == cy and cell[j, 2] == cz and not mask[j]:
-                                d2 = (x[j, 0] - x[i, 0]) ** 2 + (x[j, 1] - x[i, 1]) ** 2 + (x[j, 2] - x[i, 2]) ** 2
-                                if d2 < rc2:
-                                    mask[j] = True
-                            j = nxt[j]
 
 
 @numba.njit(cache=True)
