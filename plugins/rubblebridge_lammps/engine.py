@@ -468,6 +468,7 @@ class Runner:
         e_grav = self._e_grav()                 # collective
         e_pair = self._peri_pair_energy() if self.engine == "peri" else 0.0   # collective
         frac = self._fracture_row() if self.engine == "peri" else {}            # collective
+        acc = self.coupler.field_by_id() if self.coupler is not None else None  # collective
         if g is None:
             return None
         b = self.setup.body
@@ -504,9 +505,6 @@ class Runner:
             damage = np.clip(np.where(present, g["dam"], 1.0), 0.0, 1.0)
             e_int = e_pair
             pressure = dev = None
-        acc = None
-        if self.coupler is not None and self.coupler.last_acc is not None:
-            acc = self.coupler.last_acc.copy()
         m = b.mass
         e_kin = float(0.5 * np.sum(m[present] * np.einsum("ij,ij->i", vel[present], vel[present])))
         mom = (m[present, None] * vel[present]).sum(0)

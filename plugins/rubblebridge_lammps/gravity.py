@@ -10,8 +10,9 @@ hold its atoms, so the gravity work is shared by the ranks, and a backend whose
 ``compute_on`` is exact per target (kdtree, direct) gives the bits of a serial
 evaluation. A backend without its own ``compute_on`` computes all and slices on
 every rank. Each rank uses its share of the cores for the backend's threads
-(numba: cores / ranks on the node). The accelerations of all ranks are gathered
-to rank 0 (``last_acc``, by id) for the snapshots. A backend error on any rank is
+(numba: cores / ranks on the node). Each rank keeps the field of its own atoms
+from the last call; a snapshot gathers it to rank 0 (:meth:`GravityCoupler.field_by_id`,
+collective), so no call pays for that. A backend error on any rank is
 raised on every rank. The force array of the fix is not zeroed by LAMMPS: every
 row is assigned. The energy 0.5 sum m phi of each rank's atoms is set with
 ``fix_external_set_energy_global`` (the fix sums it over ranks).
@@ -79,8 +80,7 @@ class GravityCoupler:
         self.threads = _node_share(self.comm if self.size > 1 else None)
         self.X = np.zeros((n, 3))
         self.M = np.zeros(n)
-        self.last_acc: np.ndarray | None = None   # (n, 3) by id, rank 0 (every rank in RefreshingGravity)
-        self.last_pot: np.ndarray | None = None
+        self._last_local: tuple | None = None      # (ids, acc, pot) of this rank's atoms, last call
         self.last_step: int | None = None
         self.error: BaseException | None = None
         self.error_step: int | None = None
@@ -134,18 +134,20 @@ class GravityCoupler:
                 np.asarray(pot, dtype=np.float64).reshape(len(tags)))
 
     def _collect(self, tags: np.ndarray, acc: np.ndarray, pot: np.ndarray) -> None:
-        """The field of every atom (by id) into last_acc, last_pot on rank 0."""
-        if self.size > 1:
-            parts = self.comm.gather((tags, acc, pot), root=0)
-            if self.rank != 0:
-                return
-        else:
-            parts = [(tags, acc, pot)]
-        A, Pt = np.zeros((self.n, 3)), np.zeros(self.n)
-        for tg, a, p in parts:
+        """Keep this rank's field of the last call (for :meth:`field_by_id`)."""
+        self._last_local = (tags, acc, pot)
+
+    def field_by_id(self) -> np.ndarray | None:
+        """The acceleration (n, 3) m/s^2 of every atom (by id) from the last call, on rank 0
+        (None on the other ranks, and before the first call). Collective under MPI."""
+        part = self._last_local
+        parts = self.comm.gather(part, root=0) if self.size > 1 else [part]
+        if self.rank != 0 or any(p is None for p in parts):
+            return None
+        A = np.zeros((self.n, 3))
+        for tg, a, _ in parts:
             A[tg - 1] = a
-            Pt[tg - 1] = p
-        self.last_acc, self.last_pot = A, Pt
+        return A
 
     def __call__(self, caller, ntimestep, nlocal, tag, x, f):
         t0 = time.perf_counter()

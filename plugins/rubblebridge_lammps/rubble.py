@@ -409,7 +409,6 @@ class RefreshingGravity(GravityCoupler):
         else:
             buf[tags - 1, :3], buf[tags - 1, 3] = acc, pot
         self.acc_all, self.pot_all = np.ascontiguousarray(buf[:, :3]), np.ascontiguousarray(buf[:, 3])
-        self.last_acc, self.last_pot = self.acc_all, self.pot_all
 
 
 class RubbleRunner:
