@@ -9,16 +9,18 @@ Same porous body (lattice sphere, sites removed at random to 30 % porosity, h = 
 * ``--gravity``: the gravity share of the run wall time with kdtree gravity and the refresh
   policy, and the error of the applied (held + corrected) field against a fresh kdtree
   evaluation at the positions of every ``--sample``-th call (mass-weighted rms of
-  |a - a_fresh| / max |a_fresh|; a second run, as the sampling costs time); ``--old`` also the
-  policy of the last session (no corrections, 0.05 h / 2 h / 50 steps);
+  |a - a_fresh| / max |a_fresh|; a second run, as the sampling costs time), and the error the run
+  measures itself at each full evaluation; ``--old`` also an earlier policy (no split,
+  tolerance 1, 0.05 h / 2 h / 50 steps); ``--gravity-only`` skips the gravity-free run;
 * ``--gravity --ranks R``: every-step kdtree gravity on 1 rank and under ``mpirun -np R``
   (each rank its own atoms): gravity seconds per rank, the speed-up of the gravity part and of
   the whole run.
 
     python benchmarks/lammps_rubble.py --n 100000 --steps 40
     python benchmarks/lammps_rubble.py --n 200000 --steps 20 --ranks 2
-    python benchmarks/lammps_rubble.py --n 100000 --steps 150 --gravity --skip-reference --skip-smd
+    python benchmarks/lammps_rubble.py --n 100000 --steps 900 --gravity --gravity-only
     python benchmarks/lammps_rubble.py --n 100000 --steps 10 --gravity --ranks 2 --skip-reference --skip-smd
+    python benchmarks/lammps_rubble.py --n 100000 --steps 100 --split-cost 2
 
 JIT/plugin build and LAMMPS start-up are outside the timed part (wall_run_s: the steps only).
 """
@@ -141,12 +143,32 @@ def main(argv=None) -> int:
     ap.add_argument("--old", action="store_true", help="--gravity: also the last session's policy")
     ap.add_argument("--skip-reference", action="store_true")
     ap.add_argument("--skip-smd", action="store_true")
+    ap.add_argument("--gravity-only", action="store_true", help="--gravity: skip the gravity-free run")
+    ap.add_argument("--split-cost", type=int, default=0, metavar="ROUNDS",
+                    help="the pair style's short-range gravity: wall time outside the callback per step with "
+                         "the split (gravity_near 2) and without (0), ROUNDS interleaved rounds of --steps")
     a = ap.parse_args(argv)
     setup = porous_body(a.n)
-    print(f"porous body: {setup.body.n} particles, 5 km/s, h = dx, gravity off")
-    rub = run("lammps-rubble", setup, a.steps)
-    print(f"lammps-rubble   {rub['particle_steps_per_s']:.3g} particle-steps/s ({a.steps} steps, "
-          f"{rub['wall_run_s']:.1f} s)")
+    if a.split_cost:
+        out: dict[float, list[float]] = {2.0: [], 0.0: []}
+        for _ in range(a.split_cost):
+            for near in (2.0, 0.0):
+                r = run("lammps-rubble", setup, a.steps, gravity=rubblebridge.backend("gravity", "kdtree", t_ramp=0.0),
+                        gravity_near=near)
+                sm = r["summary"]
+                out[near].append((sm["wall_run_s"] - sm["gravity_callback_s"]) / a.steps)
+        on, off = (float(np.median(out[k])) for k in (2.0, 0.0))
+        print(f"wall outside the gravity callback per step: split {1e3 * on:.1f} ms {[round(1e3 * v, 1) for v in out[2.0]]}, "
+              f"no split {1e3 * off:.1f} ms {[round(1e3 * v, 1) for v in out[0.0]]}: the pair's short-range gravity "
+              f"costs {on / off - 1:+.3f} of the step")
+        return 0
+    if a.gravity_only:
+        a.skip_smd = a.skip_reference = True
+    else:
+        print(f"porous body: {setup.body.n} particles, 5 km/s, h = dx, gravity off")
+        rub = run("lammps-rubble", setup, a.steps)
+        print(f"lammps-rubble   {rub['particle_steps_per_s']:.3g} particle-steps/s ({a.steps} steps, "
+              f"{rub['wall_run_s']:.1f} s)")
     if not a.skip_smd:
         smd = run("lammps-smd", setup, a.steps)
         print(f"lammps-smd      {smd['particle_steps_per_s']:.3g} particle-steps/s  -> ratio rubble/smd "
@@ -185,12 +207,15 @@ def main(argv=None) -> int:
         print(f"gravity (kdtree, default policy): {s['gravity_refreshes']} full and {s['gravity_partial_refreshes']} "
               f"partial evaluations ({s['gravity_partial_particles']} particles) in {s['gravity_calls']} calls "
               f"[{s['gravity_refresh_reasons']}]; share of run {s['gravity_share_of_run']:.3f} (backend "
-              f"{s['gravity_backend_s']:.1f} s, corrections {s['gravity_near_s']:.1f} s, callback "
-              f"{s['gravity_callback_s']:.1f} s of {s['wall_run_s']:.1f} s)")
+              f"{s['gravity_backend_s']:.1f} s, held passes {s['gravity_near_s']:.1f} s, callback "
+              f"{s['gravity_callback_s']:.1f} s of {s['wall_run_s']:.1f} s); error measured at the "
+              f"{s['gravity_error_checks']} full evaluations: mean {s['gravity_error_mean']:.2e}, "
+              f"max {s['gravity_error_max']:.2e}")
         for name, opts in (("default", {}),) + ((("old", OLD_POLICY),) if a.old else ()):
             errs, ss = sampled_errors(setup, a.steps, a.sample, **opts)
             print(f"  {name} policy: applied-field error (rms over the mass, of max |a|) at {len(errs)} sampled calls: "
-                  f"mean {errs.mean():.2e}, max {errs.max():.2e}; {ss['gravity_refreshes']} full evaluations")
+                  f"mean {errs.mean():.2e}, max {errs.max():.2e}; {ss['gravity_refreshes']} full evaluations; "
+                  f"measured by the run at its full evaluations: max {ss['gravity_error_max']:.2e}")
     return 0
 
 

@@ -262,50 +262,64 @@ def test_gravity_refresh_against_every_step(tmp_path):
         assert np.abs(sa.position - sb.position).max() < 1e-6 * 10.0
 
 
-def test_near_field_movers_equal_the_pair_difference():
-    """_near.near_movers (the held field's correction as run): every pair with a moved particle,
-    within rc now or in the mover's reference configuration (two configurations, by group), added
-    to the mover and, opposite, to a non-moving partner, against a brute-force double loop to
-    round-off. Broken on purpose: without the partners' terms the answer is off."""
-    from rubblebridge_lammps import _near
+def short_range_field(x, m, g, zeta, rc, taper=True):
+    """Brute-force double loop (numpy) of the pair style's short-range gravity: a_i, phi_i of the
+    pair terms within rc, times S(r) (1 to rc/2, C2 to 0 at rc; taper=False: S = 1 within rc)."""
+    dx = x[:, None, :] - x[None, :, :]
+    r2 = np.einsum("ijk,ijk->ij", dx, dx)
+    r = np.sqrt(r2)
+    t = np.clip(2.0 * r / rc - 1.0, 0.0, 1.0)
+    S = (1.0 - t**3 * (10.0 - 15.0 * t + 6.0 * t * t)) if taper else np.ones_like(r)
+    S = np.where((r < rc) & ~np.eye(len(x), dtype=bool), S, 0.0)
+    rz = np.sqrt(r2 + zeta)
+    np.fill_diagonal(rz, 1.0)
+    acc = -g * np.einsum("ij,ijk->ik", m[None, :] * S / rz**3, dx)
+    pot = -g * np.sum(m[None, :] * S / rz, axis=1)
+    return acc, pot
 
-    rng = np.random.default_rng(5)
-    n, rc, zeta, g = 400, 1.0, 1e-6, 6.674e-11
-    x0 = rng.uniform(0.0, 6.0, (n, 3))               # reference of group 0 (the full evaluation)
-    x1 = x0 + rng.normal(0.0, 0.02, x0.shape)        # reference of group 1 (a partial one)
-    xn = x1 + rng.normal(0.0, 0.02, x0.shape)
-    movers = np.array([3, 7, 8, 250, 251])
-    xn[movers] += rng.normal(0.0, 0.1, (len(movers), 3))
-    xn[7] += (1.2, 0.0, 0.0)   # leaves its old neighbours
-    group = (np.arange(n) % 3 == 0).astype(np.int8)
-    m = rng.uniform(1.0, 2.0, n)
-    acc, pot = np.zeros((n, 3)), np.zeros(n)
-    h = [_near.spatial_hash(x, rc) for x in (xn, x0, x1)]
-    count = _near.near_movers(movers, group, xn, x0, x1, m, zeta, rc, h[0], h[1], h[2], g, acc, pot)
 
-    def unit(x, i, j):
-        dx = x[j] - x[i]
-        r2 = dx @ dx + zeta
-        return dx / r2**1.5, -1.0 / np.sqrt(r2)
+def test_short_range_gravity_of_the_pair_style(tmp_path):
+    """The pair style's short-range self-gravity (pair terms within rc = gravity_near h, smoothly
+    cut) against a brute-force double loop to round-off, eroded atoms included; and the applied
+    field at the first call (a full evaluation: tree minus short range, plus short range) equal to
+    the backend's field. Broken on purpose: without the taper (S = 1 within rc) the loop differs."""
+    from dataclasses import replace
 
-    ea, ep, own = np.zeros((n, 3)), np.zeros(n), np.zeros((n, 3))
-    refs, moved = (x0, x1), np.isin(np.arange(n), movers)
-    for i in movers:
-        xr = refs[group[i]]
-        for j in range(n):
-            if j != i and (np.linalg.norm(xn[j] - xn[i]) < rc or np.linalg.norm(xr[j] - xr[i]) < rc):
-                (un, pn), (ur, pr) = unit(xn, i, j), unit(xr, i, j)
-                ea[i] += g * m[j] * (un - ur)
-                own[i] += g * m[j] * (un - ur)
-                ep[i] += g * m[j] * (pn - pr)
-                if not moved[j]:
-                    ur, pr = unit(refs[group[j]], i, j)
-                    ea[j] -= g * m[i] * (un - ur)
-                    ep[j] += g * m[i] * (pn - pr)
-    np.testing.assert_allclose(acc, ea, rtol=0, atol=1e-12 * np.abs(ea).max())
-    np.testing.assert_allclose(pot, ep, rtol=0, atol=1e-12 * np.abs(ep).max())
-    assert count == np.count_nonzero(np.abs(ep) > 0) > 2 * len(movers)
-    assert np.abs(own - ea).max() > 0.1 * np.abs(ea).max()   # broken on purpose: the movers' own terms only
+    from rubblebridge_lammps import rubble as R
+
+    setup = porous_impact()
+    b = setup.body
+    flags = b.flags.copy()
+    flags[::37] |= 2   # a few eroded atoms: they still attract and are attracted
+    setup = replace(setup, body=replace(b, flags=flags))
+    grav = rubblebridge.backend("gravity", "direct", softening=0.01, t_ramp=0.0)
+    seen = []
+    orig = R.RefreshingGravity.__call__
+
+    def call(self, *a):
+        orig(self, *a)
+        tags, gn = self._gn
+        seen.append((self.x_last.copy(), tags.copy(), gn.copy(), self.applied()))
+
+    R.RefreshingGravity.__call__ = call
+    try:
+        _, res = run("lammps-rubble", setup, {"t_end": 1.0, "n_snapshots": 1, "max_steps": 3, "gravity_near": 2.0},
+                     tmp_path, grav)
+    finally:
+        R.RefreshingGravity.__call__ = orig
+    assert res.summary["n_eroded"] >= int((flags & 2 != 0).sum()) > 0
+    rc = 2.0 * float(b.h.min())
+    for x, tags, gn, applied in seen:
+        acc, pot = short_range_field(x, b.mass, grav.options.G, 0.01, rc)
+        scale = np.abs(acc).max()
+        np.testing.assert_allclose(gn[:, :3], acc[tags - 1], rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(gn[:, 3], pot[tags - 1], rtol=0, atol=1e-12 * np.abs(pot).max())
+        bad, _ = short_range_field(x, b.mass, grav.options.G, 0.01, rc, taper=False)
+        assert np.abs(bad[tags - 1] - gn[:, :3]).max() > 0.05 * scale
+    x0, _, _, applied0 = seen[0]
+    exact, _ = grav.compute(x0, b.mass)
+    assert np.abs(applied0 - exact).max() <= 1e-12 * np.abs(exact).max()
+
 
 def small_impact(radius_dx: float = 9.0, rp: float = 1.0, speed: float = 5000.0, seed: int = 1):
     """~2100-particle porous sphere (30 % of the sites removed) hit at 5 km/s by a 7-particle
@@ -347,25 +361,61 @@ def held_field_errors(tmp_path, setup, opts, tag):
 
 def test_held_gravity_in_an_impact_meets_the_tolerance(tmp_path):
     """A 5 km/s impact (1.2 sound crossings of the target): at every held call the applied field
-    (held + corrections, partial re-evaluations) is within the tolerance of a fresh evaluation.
-    Bound: the policy holds while the estimate is <= TRIGGER (0.7) x gravity_tolerance, and the
-    actual / estimated error measured on impacts is <= 1.46 (README): <= 1.02 tolerance; the test
-    allows 1.5 tolerance at the worst call and TRIGGER tolerance on average. The policy of the last
-    session (no corrections, rms displacement 0.05 h, any particle 2 h, 50 steps) fails it."""
+    (held long-range part, its correction, the pair style's short-range part; hot-set and partial
+    re-evaluations) is within the tolerance of a fresh evaluation, and so is the error the run
+    measures itself at each full evaluation (the oldest field: the end of each interval). The
+    intervals aim at ERROR_TARGET (0.5) x tolerance by a linear extrapolation in age; the test
+    allows 1.5 tolerance at the worst call and TRIGGER tolerance on average. Broken on purpose:
+    the same policy at gravity_tolerance = 1 without the split (the last session's thresholds)
+    fails it."""
     from rubblebridge_lammps import rubble as R
 
     setup = small_impact()
     opts = {"t_end": 1.2 * 9.0 / OLIVINE.C1, "n_snapshots": 1}
     tol = 1e-3
     errs, summ = held_field_errors(tmp_path, setup, opts, "default")
-    assert R.TRIGGER * 1.46 <= 1.05
     assert len(errs) > 0.3 * summ["gravity_calls"]
     assert errs.max() <= 1.5 * tol and errs.mean() <= R.TRIGGER * tol
-    assert summ["gravity_refreshes"] < 0.4 * summ["gravity_calls"]
+    assert summ["gravity_error_checks"] >= 5 and summ["gravity_error_max"] <= 1.5 * tol
+    assert summ["gravity_refreshes"] < 0.5 * summ["gravity_calls"]
     old, _ = held_field_errors(tmp_path, setup, {**opts, "gravity_near": 0.0, "gravity_tolerance": 1.0,
                                                  "gravity_refresh": 0.05, "gravity_refresh_max": 2.0,
                                                  "gravity_refresh_steps": 50}, "old")
     assert old.max() > 5 * tol
+
+
+def test_interval_plan_from_measured_rates():
+    """The intervals after a full evaluation (RefreshingGravity._plan): 1 % of the particles with
+    a 100x error rate become the hot set, re-evaluated alone at a short interval, the rest at a long
+    one; each part's extrapolated error is ERROR_TARGET x tolerance / sqrt 2. Uniform rates: no
+    hot set, one interval at ERROR_TARGET x tolerance. Growth is capped at 2x."""
+    from rubblebridge_lammps import rubble as R
+
+    n = 10_000
+    g = R.RefreshingGravity(None, rubblebridge.backend("gravity", "direct", t_ramp=0.0), n, time_fn=lambda: 0.0,
+                            h_min=1.0, refresh=1.0, refresh_max=10.0, steps=500, tolerance=1e-3)
+    g.M, g.M_tot = np.ones(n), float(n)
+    target = R.ERROR_TARGET * 1e-3
+
+    def extrapolated(rates, sel, k):
+        return np.sqrt(np.sum(g.M[sel] * (rates[sel] * k) ** 2) / g.M_tot)
+
+    rates = np.full(n, 1e-6)
+    fast = np.arange(0, n, 100)
+    rates[fast] = 1e-4
+    g._rates, g.interval = rates, 1000
+    g._plan(50)
+    assert g.hot is not None and np.array_equal(g.hot, fast)
+    cold = np.setdiff1d(np.arange(n), fast)
+    assert g.hot_interval < g.interval
+    assert extrapolated(rates, fast, g.hot_interval) <= target / np.sqrt(2) < extrapolated(rates, fast, g.hot_interval + 1)
+    assert extrapolated(rates, cold, g.interval) <= target / np.sqrt(2) < extrapolated(rates, cold, g.interval + 1)
+    g._rates, g.interval = np.full(n, 1e-6), 1000
+    g._plan(50)
+    assert g.hot is None and g.interval == int(np.floor(target / 1e-6))
+    g.interval = 10
+    g._plan(10)
+    assert g.interval == 20   # at most 2x the longer of the last interval and the age
 
 
 def test_resume_reproduces_bitwise(tmp_path):

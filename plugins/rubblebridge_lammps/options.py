@@ -110,17 +110,15 @@ class LammpsRubbleOptions(LammpsCommonOptions):
     erosion: bool = opt(True, doc="remove particles whose geometric strain exceeds the material's eps_ero")
     gravity_tolerance: float = opt(1e-3, gt=0.0, le=1.0,
                                    doc="held self-gravity: target mass-weighted rms error of the applied field "
-                                       "(relative to max |a|); the particles carrying the estimated error are "
-                                       "re-evaluated when the estimate exceeds 0.7 of this (rubble.py)",
+                                       "(relative to max |a|); the intervals between evaluations aim the measured "
+                                       "error at 0.5 of this, partial re-evaluations start when the estimate "
+                                       "exceeds 0.7 of it (rubble.py)",
                                    unit="1")
-    gravity_near: float = opt(1.5, ge=0.0, le=5.0,
-                              doc="held self-gravity: radius of the near-field update (the pair terms within this "
-                                  "radius, now or at the last evaluation, of the moved particles and their "
-                                  "neighbours); 0 = off",
+    gravity_near: float = opt(2.0, ge=0.0, le=2.0,
+                              doc="self-gravity split radius rc (in h_min, <= 2: inside the neighbour list): the "
+                                  "pair terms within rc (smoothly cut from rc/2) are evaluated by the pair style "
+                                  "at every step, the long-range rest is held; 0 = the whole field held",
                               unit="h")
-    gravity_near_min: float = opt(0.02, ge=0.0, le=10.0,
-                                  doc="held self-gravity: particles moved more than this (relative to the centre of "
-                                      "mass) since their last evaluation get the near-field update", unit="h")
     gravity_refresh: float = opt(1.0, gt=0.0, le=10.0,
                                  doc="... or when the mass-weighted rms displacement (relative to the centre of "
                                      "mass) since the last evaluation exceeds this many h",

@@ -13,41 +13,46 @@ first steps (tests/test_lammps_rubble.py).
 
 Self-gravity: any gravity backend through ``fix external pf/callback``; under MPI each rank
 evaluates the field on its own atoms (:mod:`.gravity`). Self-gravity changes on the free-fall
-time (~10^3 s), the SPH step is ~1e-4 s, so the field is held between evaluations (by atom id,
-without the ramp; force = mass x ramp x held acceleration). Where the error comes from
-(1e5-particle porous body, 5 km/s, 15 held steps, old policy): 6.8e-3 of max |a| (mass-weighted
-rms), 68 % of it on the 1.4 % of the mass moving > 200 m/s, 28 % on the projectile (0.1 % of
-the mass), the bulk 1.4e-4; it is the granular near field of the (unsoftened) point masses:
-the body's smooth tidal term changes it by < 1 %. So each held step corrects the held field
+time (~10^3 s), the SPH step is ~1e-4 s, so most of the field is held between evaluations.
+What changes fast is the granular near field of the (unsoftened) point masses (1e5-particle
+body, 5 km/s, 15 held steps, whole field held: 6.8e-3 of max |a|, the body's smooth tidal term
+changes it by < 1 %). So the field is split (TreePM-like):
 
-* by the change of every pair term with a particle moved more than ``gravity_near_min`` h
-  since its last evaluation (a mover) and within ``gravity_near`` h of it, now or then: added to
-  the mover and, opposite, to its partner when that one moved less; pairs of two such slow
-  particles are left out (``_near.near_movers``: cost ~ movers x neighbours);
-* of the particles outside the body (radius R of the uniform sphere of its inertia,
-  R^2 = 5/3 <r^2>_m) then and now, by the change of the body's point-mass field.
+* **short range**, every step, by the pair style (``pair_style rubble/sph ... gravity G zeta rc``,
+  rc = ``gravity_near`` h_min <= 2 h: inside its neighbour list): the pair terms times
+  S(r) = 1 to rc/2, C2 down to 0 at rc, eroded atoms included (``src/pair_rubble_sph.h``);
+  stored per atom in the fix, applied by the callback;
+* **long range**, held by atom id: the backend's field minus the short-range part at the
+  particle's last evaluation, plus (outside the body, radius R of the uniform sphere of its
+  inertia, R^2 = 5/3 <r^2>_m, then and now) the change of the body's point-mass field. Without
+  the ramp: force = mass x ramp x (long + short).
 
-Estimate of the error that is left: e_i = |d_i| |grad a|(r_i) / max|a|, d_i the displacement
-relative to the centre of mass since the particle's last evaluation, |grad a| = G M / R^3
-inside R, 2 G M / r^3 outside. When the mass-weighted rms of e exceeds ``TRIGGER`` (0.7) x
-``gravity_tolerance`` (default 1e-3), the particles with the largest m e^2 are re-evaluated
-(a partial refresh: ``gravity.evaluate(..., targets=)``, each rank its own atoms) until the
-rest's estimate is below ``RESET`` (0.3) x tolerance; the whole field is re-evaluated instead
-when that would be more than ``PARTIAL_MAX`` (25 %) of the particles, when the estimate of
-every particle's motion since the last full evaluation (the sources of the field held for the
-others) exceeds ``FULL_FACTOR`` (3) x tolerance, when more than ``NEAR_MAX`` (5 %) of the
-particles need the near-field update, when the mass-weighted rms displacement
-exceeds ``gravity_refresh`` h (default 1), any particle moved more than ``gravity_refresh_max``
-h (default 10), or after ``gravity_refresh_steps`` steps (default 500; 1 = every step).
-Bound: the held field is used only while the estimate is <= 0.7 tolerance; measured actual /
-estimated error after the corrections: median 0.7-1.3; max 1.46 on a 2e3-particle impact (so
-<= ~1.0 tolerance there, tested), but up to 37 on the 1e5 impact once the body is disrupted
-(the uniform-sphere gradient no longer describes the debris), where the sampled applied-field
-error was mean 5.5e-4, max 4.1e-3 of max |a| over 2.5 sound crossings (without the
-corrections: max 7.0e-2). Cost: a held call is O(N) plus ~10 us per corrected particle.
-Every rank knows all positions each step (allgathered), so the decision needs no reduction and
-is the same on every rank. Tested in tests/test_lammps_rubble.py; measured on impacts with
-benchmarks/lammps_rubble.py.
+When the held part is re-evaluated:
+
+* **measured intervals**: at every full evaluation the field held until then (what this call
+  would have applied) is compared with the fresh one: the mass-weighted rms of
+  |a_held - a_fresh| / max |a_fresh| is the run's own measured error (summary
+  ``gravity_error_max``, ``gravity_error_mean``), and each particle's error over the age of its
+  field is its rate. The next intervals (``_plan``): the hot set, the particles of highest rate
+  carrying all but 1/64 of the mass-weighted squared rate (<= 5 % of them), is re-evaluated
+  alone every ``hot_interval`` calls (``gravity.evaluate(..., targets=)``), everything every
+  ``interval`` calls, each so that its error extrapolated linearly in age is ERROR_TARGET (0.4)
+  x ``gravity_tolerance`` / sqrt 2; growth <= 2x per evaluation; the first interval is 8;
+* **estimated error**: e_i = |d_i| |grad a|(r_i) / max|a|, d_i the displacement relative to the
+  centre of mass since the particle's last evaluation, |grad a| = G M / R^3 inside R,
+  2 G M / r^3 outside; above ``TRIGGER`` (0.7) x tolerance the particles of largest m e^2 are
+  re-evaluated until the rest is below ``RESET`` (0.3) x tolerance (a partial refresh), the
+  whole field when that is more than ``PARTIAL_MAX`` (25 %) of them, or when the estimate of
+  every particle's motion since the full evaluation (the sources) exceeds ``FULL_FACTOR`` (3) x
+  tolerance;
+* and when the rms displacement exceeds ``gravity_refresh`` h (1), any particle moved more than
+  ``gravity_refresh_max`` h (10), or after ``gravity_refresh_steps`` steps (500; 1 = every step).
+
+A held call is one pass over the local atoms in their own order (``_near.held_pass``: force,
+energy and the sums for the decision) and two small reductions under MPI; all positions are
+gathered only for a re-evaluation. Measured (benchmarks/lammps_rubble.py, README): the applied
+field against a fresh evaluation at sampled calls, and the measured error at every full
+evaluation, on impacts at 2e3 (tested) and 1e5 particles.
 
 Time: the fix accumulates its own time (global vector element 0) and lands exactly on every
 snapshot time (``fix_modify ... tstop``); LAMMPS's own ``time`` is not used.
@@ -82,8 +87,10 @@ PLUGIN_NAME = "rubble.so"
 COLUMNS = ("rho", "e", "sxx", "syy", "szz", "sxy", "sxz", "syz", "eps_p", "damage", "eps_geo", "eroded",
            "held", "drho", "de", "dsxx", "dsyy", "dszz", "dsxy", "dsxz", "dsyz", "geo_rate", "c", "p",
            "vpx", "vpy", "vpz", "rho_p", "e_p", "spxx", "spyy", "spzz", "spxy", "spxz", "spyz",
-           "fpx", "fpy", "fpz", "vfx", "vfy", "vfz", "geo_old", "fallback")
+           "fpx", "fpy", "fpz", "vfx", "vfy", "vfz", "geo_old", "fallback", "gnx", "gny", "gnz", "gnphi")
 COL = {k: i for i, k in enumerate(COLUMNS)}
+#: first column of the pair style's short-range gravity (gnx gny gnz gnphi)
+GN = COL["gnx"]
 #: the fix's global vector
 VEC_TIME, VEC_DT, VEC_EEXT, VEC_FALLBACK, VEC_ERODED, VEC_DTRAW = range(6)
 #: the field is re-evaluated when the estimated rms error of the held field exceeds this fraction
@@ -93,15 +100,33 @@ TRIGGER = 0.7
 #: fraction of gravity_tolerance; more than PARTIAL_MAX of the particles: a full evaluation instead
 RESET = 0.3
 PARTIAL_MAX = 0.25
-#: a full evaluation when more than this fraction of the particles moved > gravity_near_min (their
-#: near-field updates, ~5-10 us each, would cost more than a fresh evaluation every ~20 steps)
-NEAR_MAX = 0.05
 #: a full evaluation when the estimate of every particle's motion since the last full evaluation
 #: (the sources of the field held for the others) exceeds this many gravity_tolerance
 FULL_FACTOR = 3.0
+#: held intervals: the first is START_INTERVAL steps; after each full evaluation the next one is
+#: scaled so that the measured error (applied vs fresh field, mass-weighted rms / max |a|) of the
+#: field just replaced, extrapolated linearly in its age, is ERROR_TARGET x gravity_tolerance
+START_INTERVAL = 8   # held calls (at least 1: each interval ends with a measurement)
+ERROR_TARGET = 0.4
+#: the hot set carries all but 1/HOT_SPLIT^2 of the error rate (the rest's rate <= 1/HOT_SPLIT of
+#: the whole), at most HOT_MAX of the particles
+HOT_SPLIT = 8.0
+HOT_MAX = 0.05
 #: Frobenius condition number ||M|| ||M^-1|| above which the gradient correction falls back
 KAPPA_MAX = 100.0
 _EOS = {"mie-gruneisen": "mie-gruneisen", "linear": "linear"}
+
+
+def outside_change(p: np.ndarray, x_rel: np.ndarray, R: float, GM: float) -> np.ndarray:
+    """The held field's correction (m/s^2) of particles at p (relative to the centre of mass now)
+    that were at x_rel: the change of the body's point-mass field -G M p / |p|^3 where both lie
+    outside the sphere of radius R, else 0 (as ``_near.outside_delta``)."""
+    r = np.sqrt(np.einsum("ij,ij->i", p, p))
+    q = np.sqrt(np.einsum("ij,ij->i", x_rel, x_rel))
+    out = (r > R) & (q > R)
+    c = np.zeros_like(p)
+    c[out] = -GM * p[out] / r[out, None] ** 3 + GM * x_rel[out] / q[out, None] ** 3
+    return c
 
 
 def _material_coeff(m: Material) -> str:
@@ -126,8 +151,10 @@ def make_layout(setup: ImpactSetup, options) -> script.Layout:
 
 
 def setup_commands(setup: ImpactSetup, layout: script.Layout, options, data_path: str | None,
-                   plugin: str, *, restart_path: str | None = None) -> list[str]:
-    """Commands up to the pair style (the gravity fix and fix rubble/sph come after)."""
+                   plugin: str, *, restart_path: str | None = None,
+                   gravity_split: tuple[float, float, float] | None = None) -> list[str]:
+    """Commands up to the pair style (the gravity fix and fix rubble/sph come after).
+    ``gravity_split`` = (G, zeta, rc): the pair style also evaluates the short-range self-gravity."""
     bnd = " ".join("p" if p else "m" for p in setup.periodic)
     skin = options.neighbor_skin * layout.dx
     c = ["units si", "dimension 3", f"boundary {bnd}", "atom_style smd", "atom_modify map array",
@@ -143,7 +170,8 @@ def setup_commands(setup: ImpactSetup, layout: script.Layout, options, data_path
     c.append("group rbprojectile type " + " ".join(str(t) for t in range(nt // 2 + 1, nt + 1)))
     corr = 1 if options.gradient_correction else 0
     c.append(f"pair_style rubble/sph {script._f(options.alpha)} {script._f(options.beta)} "
-             f"{script._f(options.av_eta)} {corr} {script._f(KAPPA_MAX)}")
+             f"{script._f(options.av_eta)} {corr} {script._f(KAPPA_MAX)}"
+             + ("" if gravity_split is None else " gravity " + " ".join(script._f(v) for v in gravity_split)))
     c += [f"pair_coeff {s}" for s in layout.coeffs]
     return c
 
@@ -155,38 +183,61 @@ def fix_command(setup: ImpactSetup, options) -> str:
 
 
 class RefreshingGravity(GravityCoupler):
-    """GravityCoupler that holds the field between evaluations (by atom id), corrects the held
-    field of moved particles (near pair terms; the body's point-mass field outside it),
-    re-evaluates the particles that carry the estimated error (partial refresh) and the whole
-    field when that is not enough (module docstring)."""
+    """GravityCoupler that splits the field: the short-range part (pair terms within ``rc``,
+    smoothly cut) comes from the pair style at every step, the long-range rest is held between
+    tree evaluations (by atom id), corrected outside the body (point-mass field), re-evaluated on
+    the particles that carry the estimated error (partial refresh) and everywhere when that is
+    not enough (module docstring)."""
 
     def __init__(self, session, gravity, n: int, *, time_fn, h_min: float, refresh: float, refresh_max: float,
-                 steps: int, tolerance: float = 1e-3, near: float = 1.5, near_min: float = 0.02, smooth: bool = True,
-                 partial: bool = True):
+                 steps: int, tolerance: float = 1e-3, near: float = 2.0, smooth: bool = True, partial: bool = True):
         super().__init__(session, gravity, "smd", n, time_fn=time_fn)
         self.limit = refresh * h_min
         self.limit_max = refresh_max * h_min
         self.steps = steps
         self.tolerance = tolerance
         self.rc = near * h_min
-        self.near_min = near_min * h_min
         self.smooth = smooth
         self.partial = partial
+        self.G = float(getattr(gravity.options, "G", 6.674e-11))
+        self.zeta = float(getattr(gravity.options, "softening", 0.0))
         self.x_ref: np.ndarray | None = None    # positions (by id) at the last full evaluation, every rank
-        self.acc_all: np.ndarray | None = None  # held accelerations without the ramp (by id), every rank
+        self.acc_all: np.ndarray | None = None  # held long-range field without the ramp (by id), every rank
         self.pot_all: np.ndarray | None = None
         self.corr_acc: np.ndarray | None = None  # corrections of the held field (by id), without the ramp
         self.corr_pot: np.ndarray | None = None
         self.part: np.ndarray | None = None      # particles re-evaluated since the full evaluation
-        self._hash_full = self._hash_part = None
+        self._gn: tuple | None = None            # (ids, short-range (nlocal, 4)) of this rank, last call
         self.since = 0
         self.refreshes = 0
         self.partial_refreshes = 0
         self.partial_particles = 0
         self.near_seconds = 0.0
-        self.near_updates = 0        # particle updates (sum over held calls)
         self.last_estimate = 0.0     # the estimated rms error (relative to max |a|) of the last call
         self.why: dict[str, int] = {}
+        self.interval = START_INTERVAL   # steps the field may be held now (set by the measured error)
+        self.measured: list[tuple[int, float]] = []   # (age in steps, error) at each full evaluation
+        self.measured_hot: list[tuple[int, float]] = []   # (age, error of the hot set) at its re-evaluations
+        self._error: float | None = None
+        self._amax = 0.0
+        self._lc: dict | None = None             # the held state in local order (see _local)
+        self.ncall = 0                           # calls so far
+        self.t_eval = np.zeros(n, dtype=np.int64)  # call of each particle's last evaluation (by id)
+        self.hot: np.ndarray | None = None       # the hot set (ids - 1), re-evaluated every hot_interval calls
+        self.hot_interval = 1
+        self.hot_since = 0
+        self._rates = np.zeros(n)
+
+    def restart(self) -> None:
+        """Start afresh, as a run resumed from the restart being written does: the next call is a
+        full evaluation, the intervals start again (same schedule, so a resume is bit-identical)."""
+        self.x_ref = None
+        self.interval, self.hot, self.hot_since, self.hot_interval = START_INTERVAL, None, 0, 1
+        self._lc = None
+
+    def split(self) -> tuple[float, float, float] | None:
+        """(G, zeta, rc) for the pair style's short-range gravity; None: no split."""
+        return (self.G, self.zeta, self.rc) if self.rc > 0 else None
 
     # -- the state of the held field ------------------------------------------------------
     def _positions(self, tags, xl) -> np.ndarray:
@@ -199,35 +250,20 @@ class RefreshingGravity(GravityCoupler):
 
         return _near.scatter_rows(np.ascontiguousarray(xl), tags - 1, self.n)
 
+    def _short(self, nlocal: int) -> np.ndarray:
+        """The pair style's short-range field of the local atoms (nlocal, 4): a (m/s^2), phi (J/kg),
+        without the ramp; zeros without the split."""
+        if self.rc <= 0:
+            return np.zeros((nlocal, 4))
+        lammps = _mpi.lammps_module()
+        a = self.s.lmp.numpy.extract_fix(FIX, lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_ARRAY)
+        return a[:nlocal, GN:GN + 4]   # a view: valid until LAMMPS reallocates its atom arrays
+
     def _stats(self, xn):
         from . import _near  # noqa: PLC0415
 
         self._cm, d, rms, dmax, est = _near.held_stats(xn, self.x_rel, self.M, self.R, self.GM, self.amax)
         return d, rms, dmax, est
-
-    def _reason(self, xn) -> tuple[str | None, np.ndarray | None]:
-        """Why the field must be re-evaluated now (None: hold it), and the displacements |d_i|
-        relative to the centre of mass since each particle's last evaluation. The same on every
-        rank (all positions are known everywhere): no reduction."""
-        from . import _near  # noqa: PLC0415
-
-        if self.x_ref is None:
-            return "first", None
-        if self.since + 1 >= self.steps:
-            return "steps", None
-        d, rms, dmax, est = self._stats(xn)
-        self.last_estimate = float(est)
-        if dmax > self.limit_max:
-            return "max", d
-        if self.part is not None:   # the sources: every particle's motion since the full evaluation
-            _, _, rms, _, est_full = _near.held_stats(xn, self.x_rel_full, self.M, self.R, self.GM, self.amax)
-            if est_full > FULL_FACTOR * self.tolerance:
-                return "sources", d
-        if rms > self.limit:
-            return "rms", d
-        if est > TRIGGER * self.tolerance:
-            return "tolerance", d
-        return None, d
 
     def _choose(self, xn, d) -> np.ndarray | None:
         """The particles to re-evaluate: those with the largest estimated m e^2 until the rest's
@@ -248,20 +284,31 @@ class RefreshingGravity(GravityCoupler):
             return None
         return np.flatnonzero(pick)
 
-    def _refresh_part(self, xn, tags, sel: np.ndarray) -> None:
-        """Fresh field (no ramp) on the particles sel (ids - 1) at the positions xn; each rank
-        evaluates its own atoms among them."""
-        own = np.zeros(self.n, dtype=bool)
-        own[tags - 1] = True
-        mine = sel[own[sel]] if self.size > 1 else sel
+    def _refresh_part(self, xn, tags, gn, sel: np.ndarray, measure: bool = False) -> float | None:
+        """Fresh long-range field (no ramp) on the particles sel (ids - 1) at the positions xn:
+        the tree minus the pair style's short-range part; each rank evaluates its own atoms.
+        ``measure``: return the error the held field of sel had now (mass-weighted over the whole
+        mass, relative to max |a|, as at a full evaluation)."""
+        cm = (self.M @ xn) / self.M_tot
+        own = np.full(self.n, -1, dtype=np.int64)
+        own[tags - 1] = np.arange(len(tags))
+        mine = sel[own[sel] >= 0] if self.size > 1 else sel
         err = None
         try:
             tb = time.perf_counter()
             with _threads(self.threads):
                 acc, pot = self.gravity.evaluate(xn, self.M, None, targets=mine)
             self.backend_seconds += time.perf_counter() - tb
+            near = gn[own[mine]]
+            acc, pot = np.asarray(acc).reshape(-1, 3) - near[:, :3], np.asarray(pot).reshape(-1) - near[:, 3]
         except BaseException as e:  # noqa: BLE001
             acc, pot, err = np.zeros((len(mine), 3)), np.zeros(len(mine)), e
+        s2 = 0.0
+        if measure and err is None:   # held (long range + its correction) against fresh: the short range cancels
+            dd = self.acc_all[mine] - acc
+            if self.smooth:
+                dd += outside_change(xn[mine] - cm, self.x_rel[mine], self.R, self.GM)
+            s2 = float(np.dot(self.M[mine], np.einsum("ij,ij->i", dd, dd)))
         if self.size > 1:
             from .gravity import allgather_by_id  # noqa: PLC0415
 
@@ -271,6 +318,8 @@ class RefreshingGravity(GravityCoupler):
             buf = np.full((self.n, 4), np.nan)
             allgather_by_id(self.comm, mine + 1, np.column_stack([acc, pot]), buf)
             acc, pot = buf[sel, :3], buf[sel, 3]
+            if measure:
+                s2 = float(self.comm.allreduce(s2))
         if err is not None:
             raise err
         self.acc_all[sel] = acc
@@ -278,105 +327,193 @@ class RefreshingGravity(GravityCoupler):
         if self.part is None:
             self.part = np.zeros(self.n, dtype=bool)
         self.part[sel] = True
-        self.x_part = xn.copy()
-        self._hash_part = None
-        cm = (self.M @ xn) / self.M_tot
         self.x_rel[sel] = xn[sel] - cm
+        self.t_eval[sel] = self.ncall
+        c = self._lc
+        if c is not None and np.array_equal(c["tags"], tags):
+            loc = own[sel]
+            ok = loc >= 0   # this rank's atoms among sel: their rows of the local cache
+            if c["x_rel_full"] is c["x_rel"]:
+                c["x_rel_full"] = c["x_rel"].copy()
+            c["acc"][loc[ok]] = self.acc_all[sel[ok]]
+            c["pot"][loc[ok]] = self.pot_all[sel[ok]]
+            c["x_rel"][loc[ok]] = self.x_rel[sel[ok]]
+        else:
+            self._lc = None
         self.partial_refreshes += 1
         self.partial_particles += len(sel)
+        return float(np.sqrt(s2 / self.M_tot) / self.amax) if measure else None
 
-    def _near(self, xn, d) -> None:
-        """Corrections of the held field (into corr_acc, corr_pot, no ramp): the point-mass field's
-        change for the particles outside the body, the near pair terms' change of every pair with a
-        particle moved > near_min (against each one's reference configuration; pairs of two
-        particles that moved less are left out)."""
+    def _correct(self, xn) -> None:
+        """Corrections of the held long-range field (into corr_acc, corr_pot, no ramp): the change
+        of the body's point-mass field for the particles outside it then and now."""
         from . import _near  # noqa: PLC0415
 
         t0 = time.perf_counter()
+        self._cm = (self.M @ xn) / self.M_tot
         if self.corr_acc is None:
             self.corr_acc, self.corr_pot = np.zeros((self.n, 3)), np.zeros(self.n)
         else:
             self.corr_acc[:] = 0.0
-            self.corr_pot[:] = 0.0
         if self.smooth:
             _near.outside_delta(xn, self.x_rel, self._cm, self.R, self.GM, 1.0, self.corr_acc)
-        movers = np.flatnonzero(d > self.near_min)
-        if self.rc > 0 and len(movers):
-            # the pairs of each mover (now or in its reference configuration), added to the mover
-            # and, opposite, to its non-moving partner: cost ~ movers x neighbours, not hit x neighbours
-            hn = _near.spatial_hash(xn, self.rc)
-            zeta = float(getattr(self.gravity.options, "softening", 0.0))
-            if self._hash_full is None:
-                self._hash_full = _near.spatial_hash(self.x_ref, self.rc)
-            if self.part is None:
-                group, xr1, hr1 = np.zeros(self.n, dtype=np.int8), self.x_ref, self._hash_full
-            else:
-                if self._hash_part is None:
-                    self._hash_part = _near.spatial_hash(self.x_part, self.rc)
-                group, xr1, hr1 = self.part.astype(np.int8), self.x_part, self._hash_part
-            self.near_updates += int(_near.near_movers(movers, group, xn, self.x_ref, xr1, self.M, zeta, self.rc, hn,
-                                                       self._hash_full, hr1, self.G, self.corr_acc, self.corr_pot))
         self.near_seconds += time.perf_counter() - t0
 
+    def _now(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(tags, positions (nlocal, 3), short-range field (nlocal, 4)) of this rank's atoms now."""
+        nlocal = self.s.nlocal()
+        tags = np.asarray(self.s.lmp.numpy.extract_atom("id")[:nlocal], dtype=np.int64)
+        xl = np.array(self.s.lmp.numpy.extract_atom("x")[:nlocal], dtype=np.float64)
+        return tags, xl, np.array(self._short(nlocal))
+
+    @property
+    def x_last(self) -> np.ndarray:
+        """Positions of all atoms (by id) now: where the last call applied the field (between
+        calls LAMMPS moves no atom). Collective under MPI."""
+        tags, xl, _ = self._now()
+        return self._positions(tags, xl)
+
     def applied(self) -> np.ndarray | None:
-        """The acceleration applied now to every atom (by id): held field, corrections, ramp."""
+        """The acceleration applied at the last call to every atom (by id): held long-range field,
+        its correction, the short-range part, the ramp. Collective under MPI (every rank gets it)."""
         if self.acc_all is None:
             return None
-        a = self.acc_all if self.corr_acc is None else self.acc_all + self.corr_acc
-        return a * self.gravity.ramp(self.time_fn())
+        tags, xl, gn = self._now()
+        self._correct(self._positions(tags, xl))
+        if self.size > 1:
+            from .gravity import allgather_by_id  # noqa: PLC0415
+
+            near = allgather_by_id(self.comm, tags, gn[:, :3], np.zeros((self.n, 3)))
+        else:
+            near = np.zeros((self.n, 3))
+            near[tags - 1] = gn[:, :3]
+        return (self.acc_all + self.corr_acc + near) * self.gravity.ramp(self.time_fn())
 
     def _eval_t(self):
         return None   # the held field is kept without the ramp; the ramp is applied at each call
 
-    def __call__(self, caller, ntimestep, nlocal, tag, x, f):
-        t0 = time.perf_counter()
-        nlocal = int(nlocal)
-        tags = np.asarray(tag[:nlocal], dtype=np.int64)
-        xl = np.asarray(x[:nlocal], dtype=np.float64)
-        m, scale = self._masses(nlocal)
+    def _local(self, tags: np.ndarray) -> dict:
+        """The held state of this rank's atoms in their local order (rebuilt when LAMMPS has
+        sorted or exchanged atoms, or the held field changed)."""
+        c = self._lc
+        if c is not None and len(c["tags"]) == len(tags) and np.array_equal(c["tags"], tags):
+            return c
+        ids = tags - 1
+        x_rel = self.x_rel[ids]
+        full = self.x_rel_full[ids] if self.part is not None else x_rel   # one array while they agree
+        c = self._lc = {"tags": tags.copy(), "acc": self.acc_all[ids], "pot": self.pot_all[ids],
+                        "x_rel": x_rel, "x_rel_full": full, "m": self.M[ids]}
+        return c
+
+    def _hold(self, ntimestep, nlocal: int, tag, x, f) -> str | None:
+        """Apply the held field when it may be held (None); else the reason for a full evaluation.
+        A held call is one pass over the local atoms in their order (:func:`_near.held_pass`) and
+        two small reductions under MPI; all positions are gathered only for a re-evaluation.
+        An error is kept (re-raised by the runner after the run) and the call ends (None)."""
+        from . import _near  # noqa: PLC0415
+
         try:
             if self.error is not None:
                 raise self.error
-            xn = self.x_last = self._positions(tags, xl)   # x_last: where the applied field was evaluated
-            why, d = self._reason(xn)
+            tags = np.asarray(tag[:nlocal], dtype=np.int64)
+            xl = np.asarray(x[:nlocal], dtype=np.float64)
+            gn = self._short(nlocal)
+            self._gn = self._full = (tags, gn)
+            self.ncall += 1
+            why = self._due()
+            if why == "hot":   # the hot set alone (its measured error sets its next interval), then held
+                err = self._refresh_part(self._positions(tags, xl), tags, gn, self.hot, measure=True)
+                self.why["hot"] = self.why.get("hot", 0) + 1
+                if err is not None:
+                    self.measured_hot.append((self.hot_since, err))
+                    grow = ERROR_TARGET * self.tolerance / np.sqrt(2.0) / err if err > 0 else 2.0
+                    self.hot_interval = int(min(2 * self.hot_interval, max(1, np.floor(self.hot_since * grow))))
+                self.hot_since = 0
+                why = None
+            if why is None:
+                why = self._apply_held(tags, xl, gn, f)
             if why == "tolerance":
+                xn = self._positions(tags, xl)
+                d = self._stats(xn)[0]
                 sel = self._choose(xn, d)
                 if sel is not None:
-                    self._refresh_part(xn, tags, sel)
+                    self._refresh_part(xn, tags, gn, sel)
                     self.why["partial"] = self.why.get("partial", 0) + 1
-                    d = self._stats(xn)[0]
-                    why = None
-            if why is None and self.rc > 0 and np.count_nonzero(d > self.near_min) > NEAR_MAX * self.n:
-                why = "near"   # so many moved that a fresh evaluation costs less than their corrections
-            if why is None:
-                self._near(xn, d)
+                    why = self._apply_held(tags, xl, gn, f, decide=False)
+            if why is not None:
+                if self.x_ref is not None and self.since > 0:   # the field this call would apply,
+                    self._correct(self._positions(tags, xl))   # measured against the fresh one
+                return why
+            self.since += 1
+            self.hot_since += 1
         except BaseException as e:  # noqa: BLE001 - LAMMPS would swallow it; keep and re-raise later
             if self.error is None:
                 self.error, self.error_step = e, int(ntimestep)
             f[:nlocal] = 0.0
-            return
-        if why is None:
-            from . import _near  # noqa: PLC0415
+        return None
 
-            ramp = self.gravity.ramp(self.time_fn())
-            fl = np.empty((nlocal, 3))
-            self._local_energy = float(_near.apply_held(fl, tags - 1, np.ascontiguousarray(scale), float(ramp),
-                                                        self.acc_all, self.corr_acc, self.pot_all, self.corr_pot,
-                                                        np.ascontiguousarray(m)))
-            f[:nlocal] = fl
-            self.s.lmp.fix_external_set_energy_global(script.GRAVITY_FIX, self._local_energy)
-            self.since += 1
-            dt = time.perf_counter() - t0
-            self.seconds += dt
-            self.seconds_in_run += dt if ntimestep > 0 else 0.0
+    def _due(self) -> str | None:
+        """A re-evaluation due whatever the positions: the first call, the step cap, the interval."""
+        if self.x_ref is None:
+            return "first"
+        if self.since + 1 >= self.steps:
+            return "steps"
+        if self.since >= self.interval:
+            return "age"
+        if self.hot is not None and self.hot_since >= self.hot_interval:
+            return "hot"
+        return None
+
+    def _apply_held(self, tags, xl, gn, f, decide: bool = True) -> str | None:
+        """Write the held field into f and set the energy; return why it may not be held (the
+        forces written are then replaced by the re-evaluation), None if it may."""
+        from . import _near  # noqa: PLC0415
+
+        c = self._local(tags)
+        mt, *cs = _near.mass_moments(xl, c["m"])
+        if self.size > 1:
+            mt, *cs = self.comm.allreduce(np.array([mt, *cs]))
+        cm = np.array(cs) / (mt or 1.0)
+        self._cm = cm
+        ramp = float(self.gravity.ramp(self.time_fn()))
+        t0 = time.perf_counter()
+        sums = _near.held_pass(f[: len(tags)], xl, gn, c["x_rel"], c["x_rel_full"], c["m"], c["m"], c["acc"], c["pot"],
+                               cm, self.R, self.GM, self.amax, ramp, self.smooth)
+        self.near_seconds += time.perf_counter() - t0
+        s_d2, dmax, s_e2, s_f2, s_fe2, energy = sums
+        if self.size > 1:
+            s_d2, s_e2, s_f2, s_fe2 = self.comm.allreduce(np.array([s_d2, s_e2, s_f2, s_fe2]))
+            dmax = self.comm.allreduce(dmax, op=_mpi.mpi().MAX)
+        self._local_energy = float(energy)
+        self.s.lmp.fix_external_set_energy_global(script.GRAVITY_FIX, self._local_energy)
+        if not decide:
+            return None
+        est = float(np.sqrt(s_e2 / self.M_tot))
+        self.last_estimate = est
+        if dmax > self.limit_max:
+            return "max"
+        if self.part is not None and np.sqrt(s_fe2 / self.M_tot) > FULL_FACTOR * self.tolerance:
+            return "sources"   # every particle's motion since the full evaluation (the field's sources)
+        if np.sqrt(s_f2 / self.M_tot) > self.limit:
+            return "rms"
+        if est > TRIGGER * self.tolerance:
+            return "tolerance"
+        return None
+
+    def __call__(self, caller, ntimestep, nlocal, tag, x, f):
+        t0 = time.perf_counter()
+        why = self._hold(ntimestep, int(nlocal), tag, x, f)
+        dt = time.perf_counter() - t0
+        self.seconds += dt
+        self.seconds_in_run += dt if ntimestep > 0 else 0.0
+        if why is None:
             self.calls += 1
             return
         self.why[why] = self.why.get(why, 0) + 1
-        self.seconds += time.perf_counter() - t0
-        self.seconds_in_run += (time.perf_counter() - t0) if ntimestep > 0 else 0.0
-        super().__call__(caller, ntimestep, nlocal, tag, x, f)
+        super().__call__(caller, ntimestep, nlocal, tag, x, f)   # counts this call and its own time
         if self.error is not None:
             return
+        nlocal = int(nlocal)
         ramp = self.gravity.ramp(self.time_fn())   # the base call wrote the field without the ramp
         f[:nlocal] *= ramp
         self._local_energy *= ramp
@@ -389,25 +526,93 @@ class RefreshingGravity(GravityCoupler):
         self.x_rel_full = self.x_rel.copy()
         r2 = np.einsum("ij,ij->i", self.x_rel, self.x_rel)
         self.R = float(np.sqrt(5.0 / 3.0 * np.dot(self.M, r2) / self.M_tot)) or 1.0   # uniform-sphere radius
-        self.G = float(getattr(self.gravity.options, "G", 6.674e-11))
         self.GM = self.G * self.M_tot
-        amax = float(np.sqrt(np.einsum("ij,ij->i", self.acc_all, self.acc_all).max())) if self.n else 0.0
-        self.amax = amax or self.GM / self.R**2
+        self.amax = self._amax or self.GM / self.R**2
+        if self._error is not None:   # the error of the field held until now: set the next intervals
+            k, err = self.since, self._error
+            self.measured.append((k, err))
+            self._plan(k)
+        self.t_eval[:] = self.ncall
+        self.hot_since = 0
         self.corr_acc = self.corr_pot = None
         self.part = None
-        self._hash_full = self._hash_part = None
+        self._lc = None
         self.since = 0
         self.refreshes += 1
 
+    def _plan(self, k: int) -> None:
+        """The next intervals from the error rates r_i (error per held call, relative to max |a|)
+        measured at this full evaluation: the hot set H, the particles of highest m r^2 that carry
+        all but 1/HOT_SPLIT^2 of sum m r^2 and every other of at least half the rate of the last of
+        those (at most HOT_MAX of the particles), is re-evaluated alone every
+        ``hot_interval`` calls, everything every ``interval`` calls, so that each part's error,
+        extrapolated linearly in its age, is ERROR_TARGET x tolerance / sqrt 2 (the whole:
+        ERROR_TARGET x tolerance). Growth per evaluation is at most 2x."""
+        w = self.M * self._rates**2
+        total = float(w.sum())
+        target = ERROR_TARGET * self.tolerance
+        cap = min(self.steps, 2 * max(k, self.interval))
+        if total <= 0:
+            self.interval, self.hot = cap, None
+            return
+        order = np.argsort(-w, kind="stable")
+        cum = np.cumsum(w[order])
+        nh = int(np.searchsorted(cum, total * (1.0 - 1.0 / HOT_SPLIT**2))) + 1
+        nh = int(np.searchsorted(-w[order], -0.25 * w[order[nh - 1]], side="right"))   # and those of rate >= half
+        nh = min(nh, int(HOT_MAX * self.n))
+        hot = float(cum[nh - 1]) if nh > 0 else 0.0
+        cold = max(total - hot, 0.0)
+        whole = target * np.sqrt(self.M_tot / total)   # one interval for all
+        t2 = target / np.sqrt(2.0)
+        full = t2 * np.sqrt(self.M_tot / cold) if cold > 0 else np.inf
+        part = t2 * np.sqrt(self.M_tot / hot) if hot > 0 else np.inf
+        if nh == 0 or full < 2.0 * whole or part < 1.0:   # a hot set would not pay
+            self.interval, self.hot = int(min(cap, max(1, np.floor(whole)))), None
+            return
+        self.interval = int(min(cap, max(1, np.floor(full))))
+        self.hot = np.sort(order[:nh])
+        self.hot_interval = int(max(1, np.floor(part)))
+
     def _collect(self, tags, acc, pot) -> None:
-        """The field of every atom (by id) on every rank: atoms change ranks while it is held."""
+        """The long-range field (tree minus the short-range part) of every atom (by id) on every
+        rank: atoms change ranks while it is held; and max |a| of the whole field."""
+        _, gn = self._full
         buf = np.zeros((self.n, 4))
+        amax = float(np.sqrt(np.einsum("ij,ij->i", acc, acc).max())) if len(acc) else 0.0
+        cols = np.column_stack([acc - gn[:, :3], pot - gn[:, 3]])
+        held = self.acc_all is not None and self.x_ref is not None and self.since > 0
+        ids = tags - 1
+        e2 = np.zeros(len(tags))
+        if held:   # what the held field would have applied now, against the fresh field
+            a = self.acc_all[ids] + gn[:, :3]
+            if self.corr_acc is not None:
+                a += self.corr_acc[ids]
+            dd = a - acc
+            e2 = np.einsum("ij,ij->i", dd, dd)
         if self.size > 1:
             from .gravity import allgather_by_id  # noqa: PLC0415
 
-            allgather_by_id(self.comm, tags, np.column_stack([acc, pot]), buf)
+            allgather_by_id(self.comm, tags, cols, buf)
+            amax = float(self.comm.allreduce(amax, op=_mpi.mpi().MAX))
         else:
-            buf[tags - 1, :3], buf[tags - 1, 3] = acc, pot
+            buf[tags - 1] = cols
+        self._amax = amax
+        mt = float(self.M.sum())
+        self._error = None
+        if held and amax > 0 and mt > 0:
+            # error rate of each particle: its error over the age of its field (calls)
+            rate = np.sqrt(e2) / amax / np.maximum(1, self.ncall - self.t_eval[ids])
+            if self.size > 1:
+                from .gravity import allgather_by_id  # noqa: PLC0415
+
+                rates = allgather_by_id(self.comm, tags, rate[:, None], np.zeros((self.n, 1)))[:, 0]
+                s2 = float(self.comm.allreduce(float(np.dot(self.M[ids], e2))))
+            else:
+                rates = np.zeros(self.n)
+                rates[ids] = rate
+                s2 = float(np.dot(self.M[ids], e2))
+            self._error = float(np.sqrt(s2 / mt) / amax)
+            self._rates = rates
         self.acc_all, self.pot_all = np.ascontiguousarray(buf[:, :3]), np.ascontiguousarray(buf[:, 3])
 
 
@@ -471,8 +676,7 @@ class RubbleRunner:
             self.coupler = RefreshingGravity(s, self.gravity, self.n, time_fn=self.eval_time,
                                              h_min=float(setup.body.h.min()), refresh=o.gravity_refresh,
                                              refresh_max=o.gravity_refresh_max, steps=o.gravity_refresh_steps,
-                                             tolerance=o.gravity_tolerance, near=o.gravity_near,
-                                             near_min=o.gravity_near_min)
+                                             tolerance=o.gravity_tolerance, near=o.gravity_near)
         self._open(str(data), restart)
         k = 1
         self.resumed = state is not None
@@ -561,7 +765,9 @@ class RubbleRunner:
             g = self.coupler   # per-rank gravity seconds of this run part (since the start or the resume)
             per_rank = [g.backend_seconds] if self.size == 1 else _mpi.comm().allgather(g.backend_seconds)
             summary.update(gravity_partial_refreshes=g.partial_refreshes, gravity_partial_particles=g.partial_particles,
-                           gravity_near_s=g.near_seconds, gravity_near_updates=g.near_updates,
+                           gravity_near_s=g.near_seconds, gravity_error_checks=cnt["gravity_error_checks"],
+                           gravity_error_max=cnt["gravity_error_max"],
+                           gravity_error_mean=cnt["gravity_error_sum"] / max(1, cnt["gravity_error_checks"]),
                            gravity_refresh_reasons=",".join(f"{k}:{v}" for k, v in sorted(g.why.items())))
             summary.update(gravity_backend_s_rank_max=float(max(per_rank)),
                            gravity_backend_s_rank_min=float(min(per_rank)), gravity_threads_per_rank=g.threads_used())
@@ -576,7 +782,9 @@ class RubbleRunner:
         """Every command up to the first run: the system (from the data file or a restart), the
         gravity fix with its callback, fix rubble/sph, thermo."""
         s, o = self.s, self.o
-        s.cmds(setup_commands(self.setup, self.layout, o, data, str(self.plugin), restart_path=restart))
+        split = None if self.coupler is None else self.coupler.split()
+        s.cmds(setup_commands(self.setup, self.layout, o, data, str(self.plugin), restart_path=restart,
+                              gravity_split=split))
         if self.coupler is not None:
             s.cmd(f"fix {script.GRAVITY_FIX} all external pf/callback 1 1")
             s.cmd(f"fix_modify {script.GRAVITY_FIX} energy yes")
@@ -597,7 +805,10 @@ class RubbleRunner:
                      gravity_calls=int(p.get("gravity_calls", 0)) + g.calls,
                      gravity_refreshes=int(p.get("gravity_refreshes", 0)) + g.refreshes,
                      gravity_backend_s=p.get("gravity_backend_s", 0.0) + g.backend_seconds,
-                     gravity_in_run_s=p.get("gravity_in_run_s", 0.0) + g.seconds_in_run)
+                     gravity_in_run_s=p.get("gravity_in_run_s", 0.0) + g.seconds_in_run,
+                     gravity_error_checks=int(p.get("gravity_error_checks", 0)) + len(g.measured),
+                     gravity_error_sum=p.get("gravity_error_sum", 0.0) + sum(e for _, e in g.measured),
+                     gravity_error_max=max([p.get("gravity_error_max", 0.0)] + [e for _, e in g.measured]))
         return c
 
     def _initial_state(self) -> None:
@@ -635,7 +846,7 @@ class RubbleRunner:
         # rebuilt from the file (box, atom order, neighbour lists: the order of every sum), the rates
         # re-evaluated in a set-up and self-gravity evaluated afresh, so a resume is bit-identical
         if self.coupler is not None:
-            self.coupler.x_ref = None
+            self.coupler.restart()
             self.gravity.reset()   # a resumed run starts with a fresh tree too
         self.s.cmd("clear")
         self._open(None, str(self._rank0_workdir / name))
@@ -661,6 +872,9 @@ class RubbleRunner:
         self.fallback_max = max(self.fallback_max, nfb)
         e_grav = self.coupler.energy_total() if self.coupler is not None else 0.0
         e_ext = self.vec(VEC_EEXT)
+        acc = None   # collective under MPI
+        if self.coupler is not None and self.coupler.acc_all is not None:
+            acc = self.coupler.applied()
         if g is None:
             return None
         present = g["present"]
@@ -681,9 +895,6 @@ class RubbleRunner:
         S[:, 0, 2] = S[:, 2, 0] = S6[:, 4]
         S[:, 1, 2] = S[:, 2, 1] = S6[:, 5]
         p = pressure(self.setup, rho, e, dmg)
-        acc = None
-        if self.coupler is not None and self.coupler.acc_all is not None:
-            acc = self.coupler.applied()
         m = self.setup.body.mass
         e_kin = float(0.5 * np.sum(m * np.einsum("ij,ij->i", vel, vel)))
         e_int = float(np.sum(m * e))

@@ -55,6 +55,8 @@ PairRubbleSPH::PairRubbleSPH(LAMMPS *lmp) : Pair(lmp)
   kappa_max = 100.0;
   has_strength = 1;
   hmax = 0.0;
+  gravity = 0;
+  grav_G = grav_zeta = grav_rc = 0.0;
   fix = nullptr;
   nmax_tmp = 0;
   tmp = nullptr;
@@ -82,8 +84,9 @@ void PairRubbleSPH::allocate()
 
 void PairRubbleSPH::settings(int narg, char **arg)
 {
-  if (narg != 5)
-    error->all(FLERR, "Illegal pair_style rubble/sph command: expected alpha beta eta correction kappa_max");
+  if (narg != 5 && !(narg == 9 && strcmp(arg[5], "gravity") == 0))
+    error->all(FLERR, "Illegal pair_style rubble/sph command: expected alpha beta eta correction kappa_max "
+               "[gravity G zeta rc]");
   alpha = utils::numeric(FLERR, arg[0], false, lmp);
   beta = utils::numeric(FLERR, arg[1], false, lmp);
   eta = utils::numeric(FLERR, arg[2], false, lmp);
@@ -91,6 +94,15 @@ void PairRubbleSPH::settings(int narg, char **arg)
   kappa_max = utils::numeric(FLERR, arg[4], false, lmp);
   if (alpha < 0.0 || beta < 0.0 || eta <= 0.0 || kappa_max <= 0.0)
     error->all(FLERR, "pair_style rubble/sph: need alpha >= 0, beta >= 0, eta > 0, kappa_max > 0");
+  gravity = 0;
+  if (narg == 9) {
+    grav_G = utils::numeric(FLERR, arg[6], false, lmp);
+    grav_zeta = utils::numeric(FLERR, arg[7], false, lmp);
+    grav_rc = utils::numeric(FLERR, arg[8], false, lmp);
+    if (grav_G <= 0.0 || grav_zeta < 0.0 || grav_rc <= 0.0)
+      error->all(FLERR, "pair_style rubble/sph gravity: need G > 0, zeta >= 0, rc > 0");
+    gravity = 1;
+  }
 }
 
 void PairRubbleSPH::coeff(int narg, char **arg)
@@ -144,6 +156,9 @@ void PairRubbleSPH::init_style()
   MPI_Allreduce(&hloc, &hmax, 1, MPI_DOUBLE, MPI_MAX, world);
   MPI_Allreduce(&sloc, &has_strength, 1, MPI_INT, MPI_MAX, world);
   if (hmax <= 0.0) error->all(FLERR, "pair rubble/sph: smoothing lengths (atom radius) must be > 0");
+  if (gravity && grav_rc > 2.0 * hmax * (1.0 + 1e-12))
+    error->all(FLERR, "pair rubble/sph gravity: rc = {} exceeds the neighbour cutoff 2 hmax = {}", grav_rc,
+               2.0 * hmax);
 }
 
 double PairRubbleSPH::init_one(int i, int j)
@@ -191,7 +206,10 @@ void PairRubbleSPH::evaluate()
     si[P] = pressure(si[RHOP], si[EP], si[DMG], m);
     si[CS] = longitudinal_sound_speed(si[RHOP], si[EP], m);
     for (int k = 0; k < NTMP; k++) tmp[i][k] = 0.0;
+    for (int k = GN0; k <= GNPHI; k++) si[k] = 0.0;
   }
+  const double grc2 = grav_rc * grav_rc;
+  const double grc_inv = gravity ? 1.0 / grav_rc : 0.0;
 
   const double C = 1.0 / M_PI;
   const int inum = list->inum;
@@ -205,8 +223,9 @@ void PairRubbleSPH::evaluate()
   for (int ii = 0; ii < inum; ii++) {
     const int i = ilist[ii];
     double *si = s[i];
-    if (si[ERODED] != 0.0) continue;
-    stress_over_rho2(si, A_i);
+    const bool eroded_i = si[ERODED] != 0.0;
+    if (eroded_i && !gravity) continue;
+    if (!eroded_i) stress_over_rho2(si, A_i);
     const double vol_i = rmass[i] / si[RHOP];
     double *ti = tmp[i];
     const int *jlist = firstneigh[i];
@@ -214,9 +233,31 @@ void PairRubbleSPH::evaluate()
     for (int jj = 0; jj < jnum; jj++) {
       const int j = jlist[jj] & NEIGHMASK;
       double *sj = s[j];
-      if (sj[ERODED] != 0.0) continue;
       const double dx[3] = {x[i][0] - x[j][0], x[i][1] - x[j][1], x[i][2] - x[j][2]};
       const double r2 = dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2];
+      if (gravity && r2 < grc2) {
+        const double rz2 = r2 + grav_zeta;
+        if (rz2 > 0.0) {    // coincident points with zeta = 0 exert no force (as the tree)
+          const double u = std::sqrt(r2) * grc_inv;
+          double S = 1.0;
+          if (u > 0.5) {
+            const double t = 2.0 * u - 1.0;
+            S = 1.0 - t * t * t * (10.0 + t * (-15.0 + 6.0 * t));
+          }
+          const double rinv = 1.0 / std::sqrt(rz2);
+          const double gp = grav_G * S * rinv;             // G S / r_z
+          const double ga = gp * rinv * rinv;              // G S / r_z^3
+          const double mj = rmass[j];
+          for (int k = 0; k < 3; k++) si[GN0 + k] -= mj * ga * dx[k];
+          si[GNPHI] -= mj * gp;
+          if (j < nlocal) {
+            const double mi = rmass[i];
+            for (int k = 0; k < 3; k++) sj[GN0 + k] += mi * ga * dx[k];
+            sj[GNPHI] -= mi * gp;
+          }
+        }
+      }
+      if (eroded_i || sj[ERODED] != 0.0) continue;
       const double hij = 0.5 * (h[i] + h[j]);
       if (r2 >= 4.0 * hij * hij || r2 <= 0.0) continue;
       const double r = std::sqrt(r2);

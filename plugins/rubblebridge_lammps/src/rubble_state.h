@@ -29,7 +29,9 @@ enum Slot {
   VFIX0 = 38,    // held velocity (38..40)
   GEOOLD = 41,   // equivalent strain rate of the previous evaluation
   FALLBACK = 42, // 1 where the gradient correction fell back to the plain gradient
-  NSLOT = 43
+  GN0 = 43,      // short-range self-gravity of the pair style (43..45), m/s^2, without G's ramp
+  GNPHI = 46,    // its potential, J/kg
+  NSLOT = 47
 };
 
 //! columns forwarded to ghost atoms before every force evaluation
