@@ -108,6 +108,8 @@ FULL_FACTOR = 3.0
 #: field just replaced, extrapolated linearly in its age, is ERROR_TARGET x gravity_tolerance
 START_INTERVAL = 8   # held calls (at least 1: each interval ends with a measurement)
 ERROR_TARGET = 0.4
+#: an interval grows by at most this factor per full evaluation
+GROWTH_MAX = 2.0
 #: the hot set carries all but 1/HOT_SPLIT^2 of the error rate (the rest's rate <= 1/HOT_SPLIT of
 #: the whole), at most HOT_MAX of the particles
 HOT_SPLIT = 8.0
@@ -230,9 +232,10 @@ class RefreshingGravity(GravityCoupler):
 
     def restart(self) -> None:
         """Start afresh, as a run resumed from the restart being written does: the next call is a
-        full evaluation, the intervals start again (same schedule, so a resume is bit-identical)."""
+        full evaluation; the interval is kept (the restart's state file carries it), the hot set
+        is dropped until the next measurement (same schedule, so a resume is bit-identical)."""
         self.x_ref = None
-        self.interval, self.hot, self.hot_since, self.hot_interval = START_INTERVAL, None, 0, 1
+        self.hot, self.hot_since, self.hot_interval = None, 0, 1
         self._lc = None
 
     def split(self) -> tuple[float, float, float] | None:
@@ -421,13 +424,10 @@ class RefreshingGravity(GravityCoupler):
             self._gn = self._full = (tags, gn)
             self.ncall += 1
             why = self._due()
-            if why == "hot":   # the hot set alone (its measured error sets its next interval), then held
+            if why == "hot":   # the hot set alone, then held
                 err = self._refresh_part(self._positions(tags, xl), tags, gn, self.hot, measure=True)
                 self.why["hot"] = self.why.get("hot", 0) + 1
-                if err is not None:
-                    self.measured_hot.append((self.hot_since, err))
-                    grow = ERROR_TARGET * self.tolerance / np.sqrt(2.0) / err if err > 0 else 2.0
-                    self.hot_interval = int(min(2 * self.hot_interval, max(1, np.floor(self.hot_since * grow))))
+                self.measured_hot.append((self.hot_since, err))   # reported only: see _plan
                 self.hot_since = 0
                 why = None
             if why is None:
@@ -547,11 +547,16 @@ class RefreshingGravity(GravityCoupler):
         those (at most HOT_MAX of the particles), is re-evaluated alone every
         ``hot_interval`` calls, everything every ``interval`` calls, so that each part's error,
         extrapolated linearly in its age, is ERROR_TARGET x tolerance / sqrt 2 (the whole:
-        ERROR_TARGET x tolerance). Growth per evaluation is at most 2x."""
+        ERROR_TARGET x tolerance). Growth per evaluation is at most 2x; the hot interval is at most
+        the full one. The hot set's own error at its re-evaluations is measured too
+        (``measured_hot``) but does not set its interval: measured 2026-12-15 at 1e5 particles, it
+        is dominated by the tree's rebuilds (kdtree ``n_steps``; ~1.4e-4 at age 1), which drove the
+        hot interval to 1 and the next full interval to 2x, and the error to 4.3e-3."""
         w = self.M * self._rates**2
         total = float(w.sum())
         target = ERROR_TARGET * self.tolerance
-        cap = min(self.steps, 2 * max(k, self.interval))
+        longer = max(k, self.interval)
+        cap = min(self.steps, max(int(GROWTH_MAX * longer), longer + 1))
         if total <= 0:
             self.interval, self.hot = cap, None
             return
@@ -571,7 +576,7 @@ class RefreshingGravity(GravityCoupler):
             return
         self.interval = int(min(cap, max(1, np.floor(full))))
         self.hot = np.sort(order[:nh])
-        self.hot_interval = int(max(1, np.floor(part)))
+        self.hot_interval = int(min(self.interval, max(1, np.floor(part))))
 
     def _collect(self, tags, acc, pot) -> None:
         """The long-range field (tree minus the short-range part) of every atom (by id) on every
@@ -686,6 +691,8 @@ class RubbleRunner:
             k = int(state["k"]) + 1
             self.series = {kk: list(v) for kk, v in state.get("series", {}).items()}
             self._prior = dict(state.get("counters", {}))
+            if self.coupler is not None and state.get("gravity_interval"):
+                self.coupler.interval = int(state["gravity_interval"])
             self.log.info("lammps-rubble: resuming from %s (t = %.6g s, step %d)", state["file"], state["time"],
                           state["step"])
         self._setup_step = s.step()
@@ -835,7 +842,8 @@ class RubbleRunner:
         self.s.cmd(f"write_restart {self._rank0_workdir / name}")
         if self.rank == 0:   # counters and observables up to the restart (a resume adds its own set-up)
             st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(), "series": self.series,
-                  "counters": self._counters()}
+                  "counters": self._counters(),
+                  "gravity_interval": None if self.coupler is None else self.coupler.interval}
             tmp = self.workdir / (RESTART_STATE + ".tmp")
             tmp.write_text(json.dumps(st))
             tmp.replace(self.workdir / RESTART_STATE)
