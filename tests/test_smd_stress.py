@@ -103,21 +103,28 @@ def test_compressed_block_check_fails_with_sign_flipped(tmp_path, monkeypatch):
         check_compressed_block(snaps)
 
 
-@pytest.mark.parametrize("gc,ratio,rtol", [(False, 1.0, 1e-11), (True, 1.0580452736822, 1e-6)])
-def test_compute_ulsph_stress_is_machdyn_stress(tmp_path, monkeypatch, gc, ratio, rtol):
-    """MACHDYN's own stress tensor (compute smd/ulsph/stress, read here beside the snapshot): its
-    -tr/3 equals the snapshot p to rounding without gradient correction; with it the compute holds
-    sigma K, K = 1 / 0.945 I on this lattice (why the engine reads the EOS and the stored deviator)."""
+def record_machdyn_stress(monkeypatch) -> list:
+    """A list that receives, at every snapshot of lammps-smd, MACHDYN's stress tensor (compute
+    smd/ulsph/stress, (n, 7)) by atom id (serial runs: every atom is local)."""
     raw = []
     orig = engine.Runner.snapshot
 
     def snapshot(self):
         r = np.empty((self.n, 7))
         r[self.s.atom("id").astype(np.int64) - 1] = self.s.compute_array(engine.script.STRESS_COMPUTE)
-        raw.append(r)   # by atom id, as the snapshot (serial run: every atom is local)
+        raw.append(r)
         return orig(self)
 
     monkeypatch.setattr(engine.Runner, "snapshot", snapshot)
+    return raw
+
+
+@pytest.mark.parametrize("gc,ratio,rtol", [(False, 1.0, 1e-11), (True, 1.0580452736822, 1e-6)])
+def test_compute_ulsph_stress_is_machdyn_stress(tmp_path, monkeypatch, gc, ratio, rtol):
+    """MACHDYN's own stress tensor (compute smd/ulsph/stress, read here beside the snapshot): its
+    -tr/3 equals the snapshot p to rounding without gradient correction; with it the compute holds
+    sigma K, K = 1 / 0.945 I on this lattice (why the engine reads the EOS and the stored deviator)."""
+    raw = record_machdyn_stress(monkeypatch)
     snaps, _ = _run(_block(), tmp_path / "a", t_end=1e-4, n_snapshots=1, gradient_correction=gc)
     for s, r in zip(snaps, raw):
         p_compute = -(r[:, 0] + r[:, 1] + r[:, 2]) / 3.0
@@ -146,16 +153,7 @@ def test_uniaxial_deviator_is_machdyn_stress_tensor(tmp_path, monkeypatch):
     (compute smd/ulsph/stress) to rounding on the uniaxial path, and its p lags the snapshot's
     EOS p by at most one step's compression (the tensor is from the step's force evaluation,
     the density from after the step): |dp| <= K_eff eps_dot dt_max."""
-    raw = []
-    orig = engine.Runner.snapshot
-
-    def snapshot(self):
-        r = np.empty((self.n, 7))
-        r[self.s.atom("id").astype(np.int64) - 1] = self.s.compute_array(engine.script.STRESS_COMPUTE)
-        raw.append(r)   # by atom id, as the snapshot (serial run: every atom is local)
-        return orig(self)
-
-    monkeypatch.setattr(engine.Runner, "snapshot", snapshot)
+    raw = record_machdyn_stress(monkeypatch)
     pr, setup, snaps, dt_max = _uniaxial(tmp_path / "a", gradient_correction=False)
     sel = pr.interior
     K_eff = OLIVINE.rho0 * OLIVINE.C1**2 * 1.5      # Tait dp/dmu at p = 3.2 GPa: K (rho/rho0)^(n-1) < 1.5 K
