@@ -367,7 +367,7 @@ def test_held_gravity_in_an_impact_meets_the_tolerance(tmp_path):
     intervals aim at ERROR_TARGET (0.5) x tolerance by a linear extrapolation in age; the test
     allows 1.5 tolerance at the worst call and TRIGGER tolerance on average. Broken on purpose:
     the same policy at gravity_tolerance = 1 without the split (the last session's thresholds)
-    fails it."""
+    fails it, in the sampled errors and in the run's own measured ones."""
     from rubblebridge_lammps import rubble as R
 
     setup = small_impact()
@@ -378,10 +378,12 @@ def test_held_gravity_in_an_impact_meets_the_tolerance(tmp_path):
     assert errs.max() <= 1.5 * tol and errs.mean() <= R.TRIGGER * tol
     assert summ["gravity_error_checks"] >= 5 and summ["gravity_error_max"] <= 1.5 * tol
     assert summ["gravity_refreshes"] < 0.5 * summ["gravity_calls"]
-    old, _ = held_field_errors(tmp_path, setup, {**opts, "gravity_near": 0.0, "gravity_tolerance": 1.0,
-                                                 "gravity_refresh": 0.05, "gravity_refresh_max": 2.0,
-                                                 "gravity_refresh_steps": 50}, "old")
+    old, old_summ = held_field_errors(tmp_path, setup, {**opts, "gravity_near": 0.0, "gravity_tolerance": 1.0,
+                                                         "gravity_refresh": 0.05, "gravity_refresh_max": 2.0,
+                                                         "gravity_refresh_steps": 50}, "old")
     assert old.max() > 5 * tol
+    # the run's own measurement sees the stale field too (a measurement stuck at 0 would pass above)
+    assert old_summ["gravity_error_max"] > 5 * tol
 
 
 def test_interval_plan_from_measured_rates():

@@ -119,18 +119,6 @@ KAPPA_MAX = 100.0
 _EOS = {"mie-gruneisen": "mie-gruneisen", "linear": "linear"}
 
 
-def outside_change(p: np.ndarray, x_rel: np.ndarray, R: float, GM: float) -> np.ndarray:
-    """The held field's correction (m/s^2) of particles at p (relative to the centre of mass now)
-    that were at x_rel: the change of the body's point-mass field -G M p / |p|^3 where both lie
-    outside the sphere of radius R, else 0 (as ``_near.outside_delta``)."""
-    r = np.sqrt(np.einsum("ij,ij->i", p, p))
-    q = np.sqrt(np.einsum("ij,ij->i", x_rel, x_rel))
-    out = (r > R) & (q > R)
-    c = np.zeros_like(p)
-    c[out] = -GM * p[out] / r[out, None] ** 3 + GM * x_rel[out] / q[out, None] ** 3
-    return c
-
-
 def _material_coeff(m: Material) -> str:
     vals = (m.rho0, m.gamma, m.C1, m.S1, m.shear_modulus, m.Y_i0, m.mu_i, m.Y_M, m.Y_d0, m.mu_d, m.Y_d_lim,
             m.eps_fc, m.B, m.p_c, m.eps_ero, m.yield_stress)
@@ -203,11 +191,11 @@ class RefreshingGravity(GravityCoupler):
         self.partial = partial
         self.G = float(getattr(gravity.options, "G", 6.674e-11))
         self.zeta = float(getattr(gravity.options, "softening", 0.0))
-        self.x_ref: np.ndarray | None = None    # positions (by id) at the last full evaluation, every rank
+        self.x_rel: np.ndarray | None = None    # positions (by id) relative to the centre of mass at each
+        #                                          particle's last evaluation, every rank (None: none yet)
         self.acc_all: np.ndarray | None = None  # held long-range field without the ramp (by id), every rank
         self.pot_all: np.ndarray | None = None
-        self.corr_acc: np.ndarray | None = None  # corrections of the held field (by id), without the ramp
-        self.corr_pot: np.ndarray | None = None
+        self.corr_acc: np.ndarray | None = None  # correction of the held field (by id), without the ramp
         self.part: np.ndarray | None = None      # particles re-evaluated since the full evaluation
         self._gn: tuple | None = None            # (ids, short-range (nlocal, 4)) of this rank, last call
         self.since = 0
@@ -219,7 +207,6 @@ class RefreshingGravity(GravityCoupler):
         self.why: dict[str, int] = {}
         self.interval = START_INTERVAL   # steps the field may be held now (set by the measured error)
         self.measured: list[tuple[int, float]] = []   # (age in steps, error) at each full evaluation
-        self.measured_hot: list[tuple[int, float]] = []   # (age, error of the hot set) at its re-evaluations
         self._error: float | None = None
         self._amax = 0.0
         self._lc: dict | None = None             # the held state in local order (see _local)
@@ -234,7 +221,7 @@ class RefreshingGravity(GravityCoupler):
         """Start afresh, as a run resumed from the restart being written does: the next call is a
         full evaluation; the interval is kept (the restart's state file carries it), the hot set
         is dropped until the next measurement (same schedule, so a resume is bit-identical)."""
-        self.x_ref = None
+        self.x_rel = None
         self.hot, self.hot_since, self.hot_interval = None, 0, 1
         self._lc = None
 
@@ -271,7 +258,8 @@ class RefreshingGravity(GravityCoupler):
     def _choose(self, xn, d) -> np.ndarray | None:
         """The particles to re-evaluate: those with the largest estimated m e^2 until the rest's
         estimate is below RESET x tolerance, and every particle already re-evaluated since the full
-        evaluation (one reference configuration for them). None: more than PARTIAL_MAX of them."""
+        evaluation (their held fields all date from the last partial one). None: more than
+        PARTIAL_MAX of them."""
         p = xn - self._cm
         r = np.sqrt(np.einsum("ij,ij->i", p, p))
         g = self.GM / np.maximum(r, self.R) ** 3 * np.where(r < self.R, 1.0, 2.0)
@@ -287,12 +275,9 @@ class RefreshingGravity(GravityCoupler):
             return None
         return np.flatnonzero(pick)
 
-    def _refresh_part(self, xn, tags, gn, sel: np.ndarray, measure: bool = False) -> float | None:
+    def _refresh_part(self, xn, tags, gn, sel: np.ndarray) -> None:
         """Fresh long-range field (no ramp) on the particles sel (ids - 1) at the positions xn:
-        the tree minus the pair style's short-range part; each rank evaluates its own atoms.
-        ``measure``: return the error the held field of sel had now (mass-weighted over the whole
-        mass, relative to max |a|, as at a full evaluation)."""
-        cm = (self.M @ xn) / self.M_tot
+        the tree minus the pair style's short-range part; each rank evaluates its own atoms."""
         own = np.full(self.n, -1, dtype=np.int64)
         own[tags - 1] = np.arange(len(tags))
         mine = sel[own[sel] >= 0] if self.size > 1 else sel
@@ -306,12 +291,6 @@ class RefreshingGravity(GravityCoupler):
             acc, pot = np.asarray(acc).reshape(-1, 3) - near[:, :3], np.asarray(pot).reshape(-1) - near[:, 3]
         except BaseException as e:  # noqa: BLE001
             acc, pot, err = np.zeros((len(mine), 3)), np.zeros(len(mine)), e
-        s2 = 0.0
-        if measure and err is None:   # held (long range + its correction) against fresh: the short range cancels
-            dd = self.acc_all[mine] - acc
-            if self.smooth:
-                dd += outside_change(xn[mine] - cm, self.x_rel[mine], self.R, self.GM)
-            s2 = float(np.dot(self.M[mine], np.einsum("ij,ij->i", dd, dd)))
         if self.size > 1:
             from .gravity import allgather_by_id  # noqa: PLC0415
 
@@ -321,8 +300,6 @@ class RefreshingGravity(GravityCoupler):
             buf = np.full((self.n, 4), np.nan)
             allgather_by_id(self.comm, mine + 1, np.column_stack([acc, pot]), buf)
             acc, pot = buf[sel, :3], buf[sel, 3]
-            if measure:
-                s2 = float(self.comm.allreduce(s2))
         if err is not None:
             raise err
         self.acc_all[sel] = acc
@@ -330,7 +307,7 @@ class RefreshingGravity(GravityCoupler):
         if self.part is None:
             self.part = np.zeros(self.n, dtype=bool)
         self.part[sel] = True
-        self.x_rel[sel] = xn[sel] - cm
+        self.x_rel[sel] = xn[sel] - (self.M @ xn) / self.M_tot
         self.t_eval[sel] = self.ncall
         c = self._lc
         if c is not None and np.array_equal(c["tags"], tags):
@@ -345,17 +322,16 @@ class RefreshingGravity(GravityCoupler):
             self._lc = None
         self.partial_refreshes += 1
         self.partial_particles += len(sel)
-        return float(np.sqrt(s2 / self.M_tot) / self.amax) if measure else None
 
     def _correct(self, xn) -> None:
-        """Corrections of the held long-range field (into corr_acc, corr_pot, no ramp): the change
-        of the body's point-mass field for the particles outside it then and now."""
+        """Correction of the held long-range field (into corr_acc, no ramp): the change of the
+        body's point-mass field for the particles outside it then and now."""
         from . import _near  # noqa: PLC0415
 
         t0 = time.perf_counter()
         self._cm = (self.M @ xn) / self.M_tot
         if self.corr_acc is None:
-            self.corr_acc, self.corr_pot = np.zeros((self.n, 3)), np.zeros(self.n)
+            self.corr_acc = np.zeros((self.n, 3))
         else:
             self.corr_acc[:] = 0.0
         if self.smooth:
@@ -421,13 +397,12 @@ class RefreshingGravity(GravityCoupler):
             tags = np.asarray(tag[:nlocal], dtype=np.int64)
             xl = np.asarray(x[:nlocal], dtype=np.float64)
             gn = self._short(nlocal)
-            self._gn = self._full = (tags, gn)
+            self._gn = (tags, gn)
             self.ncall += 1
             why = self._due()
             if why == "hot":   # the hot set alone, then held
-                err = self._refresh_part(self._positions(tags, xl), tags, gn, self.hot, measure=True)
+                self._refresh_part(self._positions(tags, xl), tags, gn, self.hot)
                 self.why["hot"] = self.why.get("hot", 0) + 1
-                self.measured_hot.append((self.hot_since, err))   # reported only: see _plan
                 self.hot_since = 0
                 why = None
             if why is None:
@@ -441,7 +416,7 @@ class RefreshingGravity(GravityCoupler):
                     self.why["partial"] = self.why.get("partial", 0) + 1
                     why = self._apply_held(tags, xl, gn, f, decide=False)
             if why is not None:
-                if self.x_ref is not None and self.since > 0:   # the field this call would apply,
+                if self.x_rel is not None and self.since > 0:   # the field this call would apply,
                     self._correct(self._positions(tags, xl))   # measured against the fresh one
                 return why
             self.since += 1
@@ -454,7 +429,7 @@ class RefreshingGravity(GravityCoupler):
 
     def _due(self) -> str | None:
         """A re-evaluation due whatever the positions: the first call, the step cap, the interval."""
-        if self.x_ref is None:
+        if self.x_rel is None:
             return "first"
         if self.since + 1 >= self.steps:
             return "steps"
@@ -518,11 +493,8 @@ class RefreshingGravity(GravityCoupler):
         f[:nlocal] *= ramp
         self._local_energy *= ramp
         self.s.lmp.fix_external_set_energy_global(script.GRAVITY_FIX, self._local_energy)
-        self.t_ref = self.time_fn()
-        self.x_ref = self.X.copy()   # positions of all atoms (by id) at this evaluation, every rank
         self.M_tot = float(self.M.sum()) or 1.0
-        cm = (self.M @ self.x_ref) / self.M_tot
-        self.x_rel = self.x_ref - cm
+        self.x_rel = self.X - (self.M @ self.X) / self.M_tot
         self.x_rel_full = self.x_rel.copy()
         r2 = np.einsum("ij,ij->i", self.x_rel, self.x_rel)
         self.R = float(np.sqrt(5.0 / 3.0 * np.dot(self.M, r2) / self.M_tot)) or 1.0   # uniform-sphere radius
@@ -534,7 +506,7 @@ class RefreshingGravity(GravityCoupler):
             self._plan(k)
         self.t_eval[:] = self.ncall
         self.hot_since = 0
-        self.corr_acc = self.corr_pot = None
+        self.corr_acc = None
         self.part = None
         self._lc = None
         self.since = 0
@@ -548,10 +520,10 @@ class RefreshingGravity(GravityCoupler):
         ``hot_interval`` calls, everything every ``interval`` calls, so that each part's error,
         extrapolated linearly in its age, is ERROR_TARGET x tolerance / sqrt 2 (the whole:
         ERROR_TARGET x tolerance). Growth per evaluation is at most 2x; the hot interval is at most
-        the full one. The hot set's own error at its re-evaluations is measured too
-        (``measured_hot``) but does not set its interval: measured 2026-12-15 at 1e5 particles, it
-        is dominated by the tree's rebuilds (kdtree ``n_steps``; ~1.4e-4 at age 1), which drove the
-        hot interval to 1 and the next full interval to 2x, and the error to 4.3e-3."""
+        the full one. The hot set's own error at its re-evaluations is not used to set its
+        interval: tried 2026-12-15 at 1e5 particles, it is dominated by the tree's rebuilds
+        (kdtree ``n_steps``; ~1.4e-4 at age 1), which drove the hot interval to 1 and the next
+        full interval to 2x, and the error to 4.3e-3."""
         w = self.M * self._rates**2
         total = float(w.sum())
         target = ERROR_TARGET * self.tolerance
@@ -581,11 +553,11 @@ class RefreshingGravity(GravityCoupler):
     def _collect(self, tags, acc, pot) -> None:
         """The long-range field (tree minus the short-range part) of every atom (by id) on every
         rank: atoms change ranks while it is held; and max |a| of the whole field."""
-        _, gn = self._full
+        _, gn = self._gn
         buf = np.zeros((self.n, 4))
         amax = float(np.sqrt(np.einsum("ij,ij->i", acc, acc).max())) if len(acc) else 0.0
         cols = np.column_stack([acc - gn[:, :3], pot - gn[:, 3]])
-        held = self.acc_all is not None and self.x_ref is not None and self.since > 0
+        held = self.acc_all is not None and self.x_rel is not None and self.since > 0
         ids = tags - 1
         e2 = np.zeros(len(tags))
         if held:   # what the held field would have applied now, against the fresh field
