@@ -173,16 +173,7 @@ def test_tlsph_stress_from_compute(tmp_path, monkeypatch):
     sys.path.insert(0, str(Path(__file__).parent))
     from conformance import tiny_impact  # noqa: PLC0415
 
-    raw = []
-    orig = engine.Runner.snapshot
-
-    def snapshot(self):
-        r = np.empty((self.n, 7))
-        r[self.s.atom("id").astype(np.int64) - 1] = self.s.compute_array(engine.script.STRESS_COMPUTE)
-        raw.append(r)
-        return orig(self)
-
-    monkeypatch.setattr(engine.Runner, "snapshot", snapshot)
+    raw = record_machdyn_stress(monkeypatch)
     snaps, _ = _run(tiny_impact(), tmp_path / "a", t_end=1e-3, n_snapshots=2, pair_style="tlsph", failure=False)
     s, r = snaps[-1], raw[-1]
     vm = stren.von_mises(s.deviatoric_stress)
