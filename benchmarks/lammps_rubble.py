@@ -9,7 +9,7 @@ Same porous body (lattice sphere, sites removed at random to 30 % porosity, h = 
 * ``--gravity``: the gravity share of the run wall time with kdtree gravity and the refresh
   policy, and the error of the applied (held + corrected) field against a fresh kdtree
   evaluation at the positions of every ``--sample``-th call (mass-weighted rms of
-  |a - a_fresh| / max |a_fresh|; a second run, as the sampling costs time), and the error the run
+  |a - a_fresh| over that of |a_fresh|; a second run, as the sampling costs time), and the error the run
   measures itself at each full evaluation; ``--old`` also an earlier policy (no split,
   tolerance 1, 0.05 h / 2 h / 50 steps); ``--gravity-only`` skips the gravity-free run;
 * ``--gravity --ranks R``: every-step kdtree gravity on 1 rank and under ``mpirun -np R``
@@ -103,8 +103,8 @@ def mpirun(ranks: int, n: int, steps: int, gravity: bool = False, **opts) -> dic
 
 
 def sampled_errors(setup, steps: int, every: int, **opts) -> tuple[np.ndarray, dict]:
-    """lammps-rubble with kdtree gravity; at every ``every``-th held call the mass-weighted rms of
-    |applied - fresh| / max |fresh| (fresh: a new kdtree evaluation at that call's positions)."""
+    """lammps-rubble with kdtree gravity; at every ``every``-th held call the relative error
+    (rubble.field_error) of the applied field against a new kdtree evaluation at that call's positions."""
     from rubblebridge_lammps import rubble as R
 
     fresh_g = rubblebridge.backend("gravity", "kdtree", t_ramp=0.0)
@@ -117,8 +117,7 @@ def sampled_errors(setup, steps: int, every: int, **opts) -> tuple[np.ndarray, d
         count[0] += 1
         if self.acc_all is not None and self.since > 0 and count[0] % every == 0:
             ex, _ = fresh_g.compute(self.x_last, self.M)
-            e = np.linalg.norm(self.applied() - ex, axis=1) / np.linalg.norm(ex, axis=1).max()
-            errs.append(float(np.sqrt(np.dot(self.M, e * e) / self.M.sum())))
+            errs.append(R.field_error(self.applied(), ex, self.x_last, self.M, self.G))
 
     R.RefreshingGravity.__call__ = call
     try:
@@ -213,7 +212,7 @@ def main(argv=None) -> int:
               f"max {s['gravity_error_max']:.2e}")
         for name, opts in (("default", {}),) + ((("old", OLD_POLICY),) if a.old else ()):
             errs, ss = sampled_errors(setup, a.steps, a.sample, **opts)
-            print(f"  {name} policy: applied-field error (rms over the mass, of max |a|) at {len(errs)} sampled calls: "
+            print(f"  {name} policy: applied-field error (rubble.field_error: mass-weighted rms, of G M / R^2) at {len(errs)} sampled calls: "
                   f"mean {errs.mean():.2e}, max {errs.max():.2e}; {ss['gravity_refreshes']} full evaluations; "
                   f"measured by the run at its full evaluations: max {ss['gravity_error_max']:.2e}")
     return 0

@@ -307,7 +307,7 @@ def test_rebuild_after_n_steps():
 def test_rebuild_after_large_motion():
     x = uniform_sphere(2000, R=10.0, seed=42)
     m = np.full(2000, 1e6)
-    g = kd(r_save=0.4)
+    g = kd(r_save=0.4, n_direct=0)
     g.evaluate(x, m)
     x2 = x.copy()
     x2[7] += 20.0  # one particle leaves its leaf by far more than R_save x size
@@ -325,6 +325,70 @@ def test_rebuild_after_large_motion():
     # particle count changed: rebuild
     g.evaluate(x[:1500], m[:1500])
     assert not g.last_reused
+
+
+def _escapee_reference(tree, lists, x, m, options, esc):
+    """numpy: the kept lists with the escapees (original indices) massless, plus their direct
+    pull on every particle, and each escapee's plain direct field (double precision)."""
+    m0 = m.copy()
+    m0[esc] = 0.0
+    ra, rp = _reference_from_lists(tree, lists, x, m0, options)
+    for e in esc:
+        d = x[e] - x
+        r2 = (d**2).sum(1) + options.softening
+        r2[e] = np.inf
+        ra += options.G * m[e] * d / r2[:, None] ** 1.5
+        rp -= options.G * m[e] / np.sqrt(r2)
+    da, dp = rubblebridge.backend("gravity", "direct", G=options.G, softening=options.softening).compute(x, m)
+    ra[esc], rp[esc] = da[esc], dp[esc]
+    return ra, rp
+
+
+def test_escapees_summed_directly():
+    """A few particles that left their leaves (beyond r_save) are taken out of the kept tree and
+    summed directly: the result is that of the kept lists with them massless plus their direct
+    terms, as accurate as a fresh tree; more than n_direct of them rebuild."""
+    n = 3000
+    x0 = uniform_sphere(n, R=50.0, seed=24)
+    m = np.random.default_rng(25).uniform(1e6, 3e6, n)
+    g = kd(n_steps=50, n_direct=4)
+    g.evaluate(x0, m)
+    tree, lists = g.tree, g.lists
+    x1 = x0 + np.random.default_rng(26).normal(size=x0.shape) * 1e-3
+    esc = np.array([5, 700, 2100])
+    x1[esc] += [[30.0, 0.0, 0.0], [0.0, -12.0, 3.0], [0.0, 0.0, 80.0]]   # two inside the body, one out
+    a1, p1 = g.evaluate(x1, m)
+    assert g.last_reused and g.last_direct == 3 and g.n_builds == 1 and g.tree is tree
+    ra, rp = _escapee_reference(tree, lists, x1, m, g.options, esc)
+    ea, ep = errors(a1, p1, ra, rp)
+    assert ea.max() < 1e-5 and ep.max() < 1e-6
+    # the escapees' own fields and the body's are as accurate as a fresh tree's
+    da, dp = rubblebridge.backend("gravity", "direct").compute(x1, m)
+    ea, _ = errors(a1, p1, da, dp)
+    ef, _ = errors(*kd().compute(x1, m), da, dp)
+    assert ea[esc].max() < 1e-10
+    assert np.percentile(ea, 99) < 1.2 * np.percentile(ef, 99) + 1e-4
+    # broken on purpose: the escapees kept in their leaves (the old lists, their masses in the
+    # moments: the cells they stretch are accepted too close) fail the accuracy bound; without
+    # their direct pull the others miss it
+    ka, kp = _reference_from_lists(tree, lists, x1, m, g.options)
+    assert np.percentile(errors(ka, kp, da, dp)[0], 99) > 1.2 * np.percentile(ef, 99) + 1e-4
+    m0 = m.copy()
+    m0[esc] = 0.0
+    na, npot = _reference_from_lists(tree, lists, x1, m0, g.options)
+    assert errors(na, npot, ra, rp)[0].max() > 1e-5
+    # targets: the same bits as the full call
+    h = kd(n_steps=50, n_direct=4)
+    h.evaluate(x0, m)
+    tg = np.r_[esc, np.arange(0, n, 7)]
+    ta, tp = h.evaluate(x1, m, targets=tg)
+    np.testing.assert_array_equal(ta, a1[tg])
+    np.testing.assert_array_equal(tp, p1[tg])
+    # one escapee more than n_direct: a rebuild
+    x2 = x1.copy()
+    x2[[11, 12]] += 40.0
+    g.evaluate(x2, m)
+    assert not g.last_reused and g.n_builds == 2 and g.last_direct == 0
 
 
 def test_ramp_and_reset():

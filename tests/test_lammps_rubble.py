@@ -335,9 +335,9 @@ def small_impact(radius_dx: float = 9.0, rp: float = 1.0, speed: float = 5000.0,
 
 
 def held_field_errors(tmp_path, setup, opts, tag):
-    """Run lammps-rubble with direct gravity and return, for every held call, the mass-weighted
-    rms of |applied - exact| / max |exact| at the positions of that call (exact: a fresh direct
-    sum), and the summary."""
+    """Run lammps-rubble with direct gravity and return, for every held call, the relative error
+    of the applied field (:func:`rubble.field_error`: mass-weighted rms of |applied - exact| over
+    that of |exact|) at the positions of that call (exact: a fresh direct sum), and the summary."""
     from rubblebridge_lammps import rubble as R
 
     grav = rubblebridge.backend("gravity", "direct", t_ramp=0.0)
@@ -348,8 +348,7 @@ def held_field_errors(tmp_path, setup, opts, tag):
         orig(self, *a)
         if self.acc_all is not None and self.since > 0:
             ex, _ = grav.compute(self.x_last, self.M)
-            e = np.linalg.norm(self.applied() - ex, axis=1) / np.linalg.norm(ex, axis=1).max()
-            errs.append(float(np.sqrt(np.dot(self.M, e * e) / self.M.sum())))
+            errs.append(R.field_error(self.applied(), ex, self.x_last, self.M, self.G))
 
     R.RefreshingGravity.__call__ = call
     try:
@@ -363,9 +362,10 @@ def test_held_gravity_in_an_impact_meets_the_tolerance(tmp_path):
     """A 5 km/s impact (1.2 sound crossings of the target): at every held call the applied field
     (held long-range part, its correction, the pair style's short-range part; hot-set and partial
     re-evaluations) is within the tolerance of a fresh evaluation, and so is the error the run
-    measures itself at each full evaluation (the oldest field: the end of each interval). The
-    intervals aim at ERROR_TARGET (0.5) x tolerance by a linear extrapolation in age; the test
-    allows 1.5 tolerance at the worst call and TRIGGER tolerance on average. Broken on purpose:
+    measures itself at each full evaluation (the oldest field: the end of each interval), both
+    relative to the body's surface gravity (rubble.field_error). The intervals aim at
+    ERROR_TARGET (0.75) x tolerance by a linear extrapolation in age; the test allows 1.5
+    tolerance at the worst call and TRIGGER tolerance on average. Broken on purpose:
     the same policy at gravity_tolerance = 1 without the split (the last session's thresholds)
     fails it, in the sampled errors and in the run's own measured ones."""
     from rubblebridge_lammps import rubble as R
@@ -390,12 +390,14 @@ def test_interval_plan_from_measured_rates():
     """The intervals after a full evaluation (RefreshingGravity._plan): 1 % of the particles with
     a 100x error rate become the hot set, re-evaluated alone at a short interval, the rest at a long
     one; each part's extrapolated error is ERROR_TARGET x tolerance / sqrt 2. Uniform rates: no
-    hot set, one interval at ERROR_TARGET x tolerance. Growth is capped at 2x."""
+    hot set, one interval at ERROR_TARGET x tolerance. An error spread wider than HOT_MAX: the
+    hot set is kept and the full interval is that of no hot set. Growth is capped at 2x the age
+    measured, for the hot set at 2x its last interval."""
     from rubblebridge_lammps import rubble as R
 
     n = 10_000
     g = R.RefreshingGravity(None, rubblebridge.backend("gravity", "direct", t_ramp=0.0), n, time_fn=lambda: 0.0,
-                            h_min=1.0, refresh=1.0, refresh_max=10.0, steps=500, tolerance=1e-3)
+                            h_min=1.0, refresh=1.0, refresh_max=10.0, steps=5000, tolerance=1e-3)
     g.M, g.M_tot = np.ones(n), float(n)
     target = R.ERROR_TARGET * 1e-3
 
@@ -405,19 +407,30 @@ def test_interval_plan_from_measured_rates():
     rates = np.full(n, 1e-6)
     fast = np.arange(0, n, 100)
     rates[fast] = 1e-4
-    g._rates, g.interval = rates, 1000
-    g._plan(50)
+    g._rates = rates
+    g._plan(1000)
     assert g.hot is not None and np.array_equal(g.hot, fast)
     cold = np.setdiff1d(np.arange(n), fast)
     assert g.hot_interval < g.interval
     assert extrapolated(rates, fast, g.hot_interval) <= target / np.sqrt(2) < extrapolated(rates, fast, g.hot_interval + 1)
     assert extrapolated(rates, cold, g.interval) <= target / np.sqrt(2) < extrapolated(rates, cold, g.interval + 1)
-    g._rates, g.interval = np.full(n, 1e-6), 1000
-    g._plan(50)
+    # the hot set's interval grows at most 2x per evaluation
+    g._rates = rates / 100.0
+    g._plan(1000)
+    assert g.hot is not None and g.hot_interval == 2 * 53 == 2 * int(np.floor(target / np.sqrt(2) / 1e-5))
+    g.hot = None
+    g._rates = np.full(n, 1e-6)
+    g._plan(1000)
     assert g.hot is None and g.interval == int(np.floor(target / 1e-6))
-    g.interval = 10
+    spread = np.full(n, 1e-6)
+    spread[: n // 10] = 3e-6   # twice HOT_MAX of the particles carry most of the error
+    g._rates = spread
+    g._plan(1000)
+    whole = target / np.sqrt(np.mean(spread**2))
+    assert g.hot is not None and len(g.hot) == int(R.HOT_MAX * n) and g.interval == int(np.floor(whole))
+    g.interval = 1000
     g._plan(10)
-    assert g.interval == 20   # at most 2x the longer of the last interval and the age
+    assert g.interval == 20   # at most 2x the age measured, whatever the last interval
 
 
 def test_resume_reproduces_bitwise(tmp_path):

@@ -49,11 +49,21 @@ Algorithm (numba, parallel over leaves, ``cache=True``, no jitclass):
   the lists of the last build are kept; a later call reuses them, with cell
   moments recomputed from the new positions, while (a) the particle count is
   unchanged, (b) the build has served fewer than ``n_steps`` evaluations
-  (the building call included), and (c) every particle is within
-  ``r_save`` x (its leaf's size = longest side of the leaf's bounding box at
-  build time) of that box. Otherwise it rebuilds. ``last_reused``,
-  ``n_builds``, ``n_reuses`` and ``last_excursion`` report what happened; the
-  result then equals :func:`evaluate_lists` over the kept lists.
+  (the building call included), and (c) at most ``n_direct`` particles are
+  farther than ``r_save`` x (their leaf's size = longest side of the leaf's
+  bounding box at build time) from that box. Otherwise it rebuilds. Those few
+  *escapees* (fast ejecta, projectile fragments) are taken out of the tree
+  (mass 0 in the moments and the sums) and summed directly, in double
+  precision: their pull on every target and, for an escapee that is a target,
+  its whole field (the plain sum over all particles). So every particle in the
+  tree keeps the geometry that its lists were built for, and the accuracy is
+  that of the tree before the escapees left (measured in a 1e5-particle impact
+  at 5 km/s, 150 steps: 12 of the 13 rebuilds were for 1-26 escapees).
+  ``n_direct`` = 0 rebuilds on the first escapee. ``last_reused``, ``n_builds``,
+  ``n_reuses``, ``last_excursion`` (the largest, escapees included) and
+  ``last_direct`` (escapees) report what happened; the result then equals
+  :func:`evaluate_lists` over the kept lists with the escapees' masses set to 0,
+  plus the direct terms (:func:`_interact.add_direct`).
 * **Targets** (:meth:`KDTreeGravity.compute_on`, ``evaluate(..., targets=)``): the
   tree is built over all particles, but only the leaves that hold a target are
   walked and evaluated (their groups' phase 1 included). A leaf's lists and sums do
@@ -97,9 +107,11 @@ class KDTreeOptions(GravityOptions):
                       "n_emax/2..n_emax)")
     c_max: float = opt(10.0, ge=1.0, doc="cells with aspect ratio (longest/shortest side) above this are opened",
                        unit="1")
-    r_save: float = opt(0.4, ge=0.0, doc="tree reuse while every particle stays within r_save x leaf size "
-                        "of its leaf's box", unit="1")
+    r_save: float = opt(0.4, ge=0.0, doc="tree reuse while every particle (but n_direct) stays within r_save x "
+                        "leaf size of its leaf's box", unit="1")
     n_steps: int = opt(20, ge=1, doc="a build serves at most this many evaluate() calls")
+    n_direct: int = opt(16, ge=0, doc="tree reuse while at most this many particles left their leaf "
+                        "(beyond r_save); they are summed directly meanwhile (0: rebuild)")
     split: Literal["longest", "cycle"] = opt("longest", choices=("longest", "cycle"),
                                              doc="split axis: longest side, or level mod 3 (published)")
     quadrupole: bool = opt(True, doc="quadrupole terms of the cells (else monopole only)")
@@ -291,6 +303,7 @@ class KDTreeGravity(GravityBackend):
         self._served = 0
         self.last_reused = False
         self.last_excursion = math.nan
+        self.last_direct = 0
         self.n_builds = 0
         self.n_reuses = 0
         self.last_stats: dict[str, float] = {}
@@ -377,16 +390,24 @@ class KDTreeGravity(GravityBackend):
 
             tr = self.tree
             P, ms = _tree.gather(tr.scaled(x), m, tr.idx)
-            exc = float(_tree.max_excursion(P, tr.lo, tr.hi, tr.box, tr.depth))
-            self.last_excursion = exc
-            if exc <= o.r_save:
-                node = _tree.moments(P, ms, tr.lo, tr.hi, tr.box, tr.depth, False)[0]
+            exc = _tree.excursions(P, tr.lo, tr.hi, tr.box, tr.depth)
+            esc = np.flatnonzero(exc > o.r_save)
+            self.last_excursion = float(exc.max()) if n else 0.0
+            if len(esc) <= o.n_direct:
+                mt = ms
+                if len(esc):
+                    mt = ms.copy()
+                    mt[esc] = 0.0
+                node = _tree.moments(P, mt, tr.lo, tr.hi, tr.box, tr.depth, False)[0]
                 mask = all_leaves(tr) if targets is None else leaf_mask(tr, targets)
                 L = self._lists_for(tr, mask)
-                acc, pot = _interact.eval_lists(P, ms, tr.idx, tr.lo, tr.hi, node, tr.depth,
-                                                o.softening / tr.scale**2, o.quadrupole,
+                zeta = o.softening / tr.scale**2
+                acc, pot = _interact.eval_lists(P, mt, tr.idx, tr.lo, tr.hi, node, tr.depth, zeta, o.quadrupole,
                                                 L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask)
+                if len(esc):
+                    _interact.add_direct(P, ms, tr.idx, tr.lo, tr.hi, tr.depth, mask, esc, zeta, acc, pot)
                 acc, pot = _finish(acc, pot, tr.scale, mscale, o)
+                self.last_direct = len(esc)
                 reused = True
                 self._served += 1
                 self.n_reuses += 1
@@ -404,6 +425,7 @@ class KDTreeGravity(GravityBackend):
             self._served = 1
             self.n_builds += 1
             self.last_excursion = 0.0
+            self.last_direct = 0
         self.last_reused = reused
         f = self.ramp(t)
         if f != 1.0:

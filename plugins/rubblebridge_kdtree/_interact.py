@@ -504,3 +504,72 @@ def eval_lists(P, ms, idx, lo, hi, node, depth, zeta, quad, pp_ptr, pp, pc_ptr, 
                           pc[c0:pc_ptr[q + 1]], pc_ptr[q + 1] - c0, P, ms, lo, hi, node, zeta, quad,
                           sx, sy, sz, sm, cb, idx, acc, pot)
     return acc, pot
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def add_direct(P, ms, idx, lo, hi, depth, leafmask, esc, zeta, acc, pot):  # pragma: no cover - compiled
+    """The particles ``esc`` (tree-order slots, ascending; their masses were 0 in the tree sums)
+    summed directly, in double precision, for the particles of the leaves with leafmask set:
+    the others get the escapees' terms added (in esc order); each escapee gets the plain sum
+    over all other particles (in slot order) in place of its tree value. acc, pot in original
+    order (idx), as :func:`eval_lists` leaves them."""
+    n = P.shape[1]
+    first = (1 << depth) - 1
+    nleaf = 1 << depth
+    k = esc.shape[0]
+    is_esc = np.zeros(n, dtype=np.uint8)
+    for u in range(k):
+        is_esc[esc[u]] = 1
+    for q in prange(nleaf):
+        if not leafmask[q]:
+            continue
+        A = first + q
+        for i in range(lo[A], hi[A]):
+            xi = P[0, i]
+            yi = P[1, i]
+            zi = P[2, i]
+            ax = 0.0
+            ay = 0.0
+            az = 0.0
+            p = 0.0
+            if is_esc[i]:
+                for j in range(n):
+                    if j == i:
+                        continue
+                    dx = P[0, j] - xi
+                    dy = P[1, j] - yi
+                    dz = P[2, j] - zi
+                    r2 = dx * dx + dy * dy + dz * dz + zeta
+                    if r2 > 1e-36:
+                        rinv = 1.0 / np.sqrt(r2)
+                        mr = ms[j] * rinv
+                        mr3 = mr * rinv * rinv
+                        ax += mr3 * dx
+                        ay += mr3 * dy
+                        az += mr3 * dz
+                        p -= mr
+                o = idx[i]
+                acc[o, 0] = ax
+                acc[o, 1] = ay
+                acc[o, 2] = az
+                pot[o] = p
+            else:
+                for u in range(k):
+                    j = esc[u]
+                    dx = P[0, j] - xi
+                    dy = P[1, j] - yi
+                    dz = P[2, j] - zi
+                    r2 = dx * dx + dy * dy + dz * dz + zeta
+                    if r2 > 1e-36:
+                        rinv = 1.0 / np.sqrt(r2)
+                        mr = ms[j] * rinv
+                        mr3 = mr * rinv * rinv
+                        ax += mr3 * dx
+                        ay += mr3 * dy
+                        az += mr3 * dz
+                        p -= mr
+                o = idx[i]
+                acc[o, 0] += ax
+                acc[o, 1] += ay
+                acc[o, 2] += az
+                pot[o] += p

@@ -351,17 +351,15 @@ def moments(P, ms, lo, hi, box, depth, geom):  # pragma: no cover - compiled
 
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
-def max_excursion(P, lo, hi, box, depth):  # pragma: no cover - compiled
-    """max over particles of dist(x_i, build box of its leaf) / (leaf size),
-    leaf size = longest side of that box (inf when a particle left a
-    zero-size leaf)."""
+def excursions(P, lo, hi, box, depth):  # pragma: no cover - compiled
+    """Per particle (tree order, (N,)): dist(x_i, build box of its leaf) / (leaf size), leaf size
+    = longest side of that box (0 inside the box; inf when it left a zero-size leaf)."""
     first = (1 << depth) - 1
     nleaf = 1 << depth
-    worst = np.zeros(nleaf)
+    out = np.zeros(P.shape[1])
     for q in prange(nleaf):
         k = first + q
         size = max(box[k, 3] - box[k, 0], max(box[k, 4] - box[k, 1], box[k, 5] - box[k, 2]))
-        w = 0.0
         for s in range(lo[k], hi[k]):
             d2 = 0.0
             for a in range(3):
@@ -371,9 +369,5 @@ def max_excursion(P, lo, hi, box, depth):  # pragma: no cover - compiled
                 elif v > box[k, 3 + a]:
                     d2 += (v - box[k, 3 + a]) ** 2
             if d2 > 0.0:
-                if size > 0.0:
-                    w = max(w, np.sqrt(d2) / size)
-                else:
-                    w = np.inf
-        worst[q] = w
-    return worst.max() if nleaf > 0 else 0.0
+                out[s] = np.sqrt(d2) / size if size > 0.0 else np.inf
+    return out

@@ -110,9 +110,9 @@ class LammpsRubbleOptions(LammpsCommonOptions):
     erosion: bool = opt(True, doc="remove particles whose geometric strain exceeds the material's eps_ero")
     gravity_tolerance: float = opt(1e-3, gt=0.0, le=1.0,
                                    doc="held self-gravity: target mass-weighted rms error of the applied field "
-                                       "(relative to max |a|); the intervals between evaluations aim the measured "
-                                       "error at 0.5 of this, partial re-evaluations start when the estimate "
-                                       "exceeds 0.7 of it (rubble.py)",
+                                       "(relative to the body's surface gravity G M / R^2); the intervals between "
+                                       "evaluations aim the measured error at 0.75 of this, partial re-evaluations "
+                                       "start when the estimate exceeds 0.7 of it (rubble.py)",
                                    unit="1")
     gravity_near: float = opt(2.0, ge=0.0, le=2.0,
                               doc="self-gravity split radius rc (in h_min, <= 2: inside the neighbour list): the "

@@ -31,14 +31,17 @@ When the held part is re-evaluated:
 
 * **measured intervals**: at every full evaluation the field held until then (what this call
   would have applied) is compared with the fresh one: the mass-weighted rms of
-  |a_held - a_fresh| / max |a_fresh| is the run's own measured error (summary
-  ``gravity_error_max``, ``gravity_error_mean``), and each particle's error over the age of its
-  field is its rate. The next intervals (``_plan``): the hot set, the particles of highest rate
-  carrying all but 1/64 of the mass-weighted squared rate (<= 5 % of them), is re-evaluated
-  alone every ``hot_interval`` calls (``gravity.evaluate(..., targets=)``), everything every
-  ``interval`` calls, each so that its error extrapolated linearly in age is ERROR_TARGET (0.4)
-  x ``gravity_tolerance`` / sqrt 2; growth <= 2x per evaluation; the first interval is 8;
-* **estimated error**: e_i = |d_i| |grad a|(r_i) / max|a|, d_i the displacement relative to the
+  |a_held - a_fresh| over the body's surface gravity G M / R^2 (:func:`field_error`; not
+  max |a|, which the closest pair of point masses sets and which jumps 1-28x between
+  evaluations) is the run's own measured error (summary ``gravity_error_max``,
+  ``gravity_error_mean``), and each particle's error over the age of its field is its rate. The
+  next intervals (``_plan``): the hot set, the particles of highest rate carrying all but 1/64
+  of the mass-weighted squared rate (<= 5 % of them), is re-evaluated alone every
+  ``hot_interval`` calls (``gravity.evaluate(..., targets=)``), everything every ``interval``
+  calls, each so that its error extrapolated linearly in age is ERROR_TARGET (0.75) x
+  ``gravity_tolerance`` / sqrt 2; an interval is at most 2x the age it was measured at; the
+  first interval is 8;
+* **estimated error**: e_i = |d_i| |grad a|(r_i) / (G M / R^2), d_i the displacement relative to the
   centre of mass since the particle's last evaluation, |grad a| = G M / R^3 inside R,
   2 G M / r^3 outside; above ``TRIGGER`` (0.7) x tolerance the particles of largest m e^2 are
   re-evaluated until the rest is below ``RESET`` (0.3) x tolerance (a partial refresh), the
@@ -104,11 +107,12 @@ PARTIAL_MAX = 0.25
 #: (the sources of the field held for the others) exceeds this many gravity_tolerance
 FULL_FACTOR = 3.0
 #: held intervals: the first is START_INTERVAL steps; after each full evaluation the next one is
-#: scaled so that the measured error (applied vs fresh field, mass-weighted rms / max |a|) of the
-#: field just replaced, extrapolated linearly in its age, is ERROR_TARGET x gravity_tolerance
+#: scaled so that the measured error (applied vs fresh field, :func:`field_error`) of the field
+#: just replaced, extrapolated linearly in its age, is ERROR_TARGET x gravity_tolerance (measured
+#: on the 1e5-particle impact, 600 steps: the worst of 33 measurements 0.88 x tolerance)
 START_INTERVAL = 8   # held calls (at least 1: each interval ends with a measurement)
-ERROR_TARGET = 0.4
-#: an interval grows by at most this factor per full evaluation
+ERROR_TARGET = 0.75
+#: an interval is at most this factor x the age it was measured at
 GROWTH_MAX = 2.0
 #: the hot set carries all but 1/HOT_SPLIT^2 of the error rate (the rest's rate <= 1/HOT_SPLIT of
 #: the whole), at most HOT_MAX of the particles
@@ -203,12 +207,12 @@ class RefreshingGravity(GravityCoupler):
         self.partial_refreshes = 0
         self.partial_particles = 0
         self.near_seconds = 0.0
-        self.last_estimate = 0.0     # the estimated rms error (relative to max |a|) of the last call
+        self.last_estimate = 0.0     # the estimated rms error (relative to G M / R^2) of the last call
         self.why: dict[str, int] = {}
         self.interval = START_INTERVAL   # steps the field may be held now (set by the measured error)
         self.measured: list[tuple[int, float]] = []   # (age in steps, error) at each full evaluation
         self._error: float | None = None
-        self._amax = 0.0
+        self._frame: tuple | None = None      # (x_rel, M, R) of the last full evaluation
         self._lc: dict | None = None             # the held state in local order (see _local)
         self.ncall = 0                           # calls so far
         self.t_eval = np.zeros(n, dtype=np.int64)  # call of each particle's last evaluation (by id)
@@ -219,11 +223,25 @@ class RefreshingGravity(GravityCoupler):
 
     def restart(self) -> None:
         """Start afresh, as a run resumed from the restart being written does: the next call is a
-        full evaluation; the interval is kept (the restart's state file carries it), the hot set
-        is dropped until the next measurement (same schedule, so a resume is bit-identical)."""
+        full evaluation; the intervals and the hot set are kept (the restart's state file carries
+        them: :meth:`schedule`), the rates are forgotten (same schedule, so a resume is
+        bit-identical). Dropping the hot set until the next measurement let its error grow for a
+        whole interval: 1.75e-3 after the quickstart's restarts, against a 7.5e-4 target."""
         self.x_rel = None
-        self.hot, self.hot_since, self.hot_interval = None, 0, 1
+        self.hot_since = 0
+        self._rates = np.zeros(self.n)
         self._lc = None
+
+    def schedule(self) -> dict:
+        """The intervals and the hot set (ids - 1), for a restart's state file (JSON)."""
+        return {"interval": int(self.interval), "hot_interval": int(self.hot_interval),
+                "hot": None if self.hot is None else [int(i) for i in self.hot]}
+
+    def set_schedule(self, st: dict) -> None:
+        """Restore :meth:`schedule` (a resumed run)."""
+        self.interval = int(st["interval"])
+        self.hot_interval = int(st["hot_interval"])
+        self.hot = None if st["hot"] is None else np.asarray(st["hot"], dtype=np.int64)
 
     def split(self) -> tuple[float, float, float] | None:
         """(G, zeta, rc) for the pair style's short-range gravity; None: no split."""
@@ -252,7 +270,7 @@ class RefreshingGravity(GravityCoupler):
     def _stats(self, xn):
         from . import _near  # noqa: PLC0415
 
-        self._cm, d, rms, dmax, est = _near.held_stats(xn, self.x_rel, self.M, self.R, self.GM, self.amax)
+        self._cm, d, rms, dmax, est = _near.held_stats(xn, self.x_rel, self.M, self.R, self.GM, self.aref)
         return d, rms, dmax, est
 
     def _choose(self, xn, d) -> np.ndarray | None:
@@ -263,7 +281,7 @@ class RefreshingGravity(GravityCoupler):
         p = xn - self._cm
         r = np.sqrt(np.einsum("ij,ij->i", p, p))
         g = self.GM / np.maximum(r, self.R) ** 3 * np.where(r < self.R, 1.0, 2.0)
-        w = self.M * (d * g / self.amax) ** 2
+        w = self.M * (d * g / self.aref) ** 2
         order = np.argsort(-w, kind="stable")
         rest = np.sum(w) - np.cumsum(w[order])
         k = int(np.searchsorted(-rest, -(RESET * self.tolerance) ** 2 * self.M_tot)) + 1
@@ -445,15 +463,17 @@ class RefreshingGravity(GravityCoupler):
         from . import _near  # noqa: PLC0415
 
         c = self._local(tags)
-        mt, *cs = _near.mass_moments(xl, c["m"])
+        with _threads(self.threads):
+            mt, *cs = _near.mass_moments(xl, c["m"])
         if self.size > 1:
             mt, *cs = self.comm.allreduce(np.array([mt, *cs]))
         cm = np.array(cs) / (mt or 1.0)
         self._cm = cm
         ramp = float(self.gravity.ramp(self.time_fn()))
         t0 = time.perf_counter()
-        sums = _near.held_pass(f[: len(tags)], xl, gn, c["x_rel"], c["x_rel_full"], c["m"], c["m"], c["acc"], c["pot"],
-                               cm, self.R, self.GM, self.amax, ramp, self.smooth)
+        with _threads(self.threads):
+            sums = _near.held_pass(f[: len(tags)], xl, gn, c["x_rel"], c["x_rel_full"], c["m"], c["m"], c["acc"],
+                                   c["pot"], cm, self.R, self.GM, self.aref, ramp, self.smooth)
         self.near_seconds += time.perf_counter() - t0
         s_d2, dmax, s_e2, s_f2, s_fe2, energy = sums
         if self.size > 1:
@@ -493,13 +513,12 @@ class RefreshingGravity(GravityCoupler):
         f[:nlocal] *= ramp
         self._local_energy *= ramp
         self.s.lmp.fix_external_set_energy_global(script.GRAVITY_FIX, self._local_energy)
-        self.M_tot = float(self.M.sum()) or 1.0
-        self.x_rel = self.X - (self.M @ self.X) / self.M_tot
+        self.x_rel, mt, R = self._frame   # set by _collect in the base call
         self.x_rel_full = self.x_rel.copy()
-        r2 = np.einsum("ij,ij->i", self.x_rel, self.x_rel)
-        self.R = float(np.sqrt(5.0 / 3.0 * np.dot(self.M, r2) / self.M_tot)) or 1.0   # uniform-sphere radius
+        self.M_tot = mt or 1.0
+        self.R = R or 1.0   # the uniform sphere of the body's inertia (m)
         self.GM = self.G * self.M_tot
-        self.amax = self._amax or self.GM / self.R**2
+        self.aref = self.GM / self.R**2   # its surface gravity: the scale of the relative errors (m/s^2)
         if self._error is not None:   # the error of the field held until now: set the next intervals
             k, err = self.since, self._error
             self.measured.append((k, err))
@@ -513,84 +532,109 @@ class RefreshingGravity(GravityCoupler):
         self.refreshes += 1
 
     def _plan(self, k: int) -> None:
-        """The next intervals from the error rates r_i (error per held call, relative to max |a|)
-        measured at this full evaluation: the hot set H, the particles of highest m r^2 that carry
-        all but 1/HOT_SPLIT^2 of sum m r^2 and every other of at least half the rate of the last of
-        those (at most HOT_MAX of the particles), is re-evaluated alone every
-        ``hot_interval`` calls, everything every ``interval`` calls, so that each part's error,
-        extrapolated linearly in its age, is ERROR_TARGET x tolerance / sqrt 2 (the whole:
-        ERROR_TARGET x tolerance). Growth per evaluation is at most 2x; the hot interval is at most
-        the full one. The hot set's own error at its re-evaluations is not used to set its
-        interval: tried 2026-12-15 at 1e5 particles, it is dominated by the tree's rebuilds
-        (kdtree ``n_steps``; ~1.4e-4 at age 1), which drove the hot interval to 1 and the next
-        full interval to 2x, and the error to 4.3e-3."""
+        """The next intervals from the error rates r_i (error per held call, relative to the
+        surface gravity) measured at this full evaluation, k calls after the last one: the hot set
+        H, the particles of highest m r^2 that carry all but 1/HOT_SPLIT^2 of sum m r^2 and every
+        other of at least half the rate of the last of those (at most HOT_MAX of the particles),
+        is re-evaluated alone every ``hot_interval`` calls, everything every ``interval`` calls,
+        so that each part's error, extrapolated linearly in its age, is ERROR_TARGET x tolerance /
+        sqrt 2 (no hot set where its mean m r^2 is under twice the mean of all); the full interval is never shorter than the one without a hot set (ERROR_TARGET x
+        tolerance for all), which the hot set's refreshes only improve on. Each interval is at most
+        GROWTH_MAX x the age it was measured at (k; the hot set's last interval). The hot set's own
+        error at its re-evaluations is not used: at age 1 it is dominated by the tree's rebuilds
+        (kdtree ``n_steps``; ~1.4e-4), which drove the error to 4.3e-3 when tried."""
         w = self.M * self._rates**2
         total = float(w.sum())
         target = ERROR_TARGET * self.tolerance
-        longer = max(k, self.interval)
-        cap = min(self.steps, max(int(GROWTH_MAX * longer), longer + 1))
+        cap = min(self.steps, max(int(GROWTH_MAX * k), k + 1))
+        hot_age = self.hot_interval if self.hot is not None else k
+        hot_cap = max(int(GROWTH_MAX * hot_age), hot_age + 1)
         if total <= 0:
             self.interval, self.hot = cap, None
             return
-        order = np.argsort(-w, kind="stable")
+        kmax = max(1, int(HOT_MAX * self.n))
+        top = np.argpartition(-w, kmax - 1)[:kmax] if kmax < self.n else np.arange(self.n)
+        order = top[np.argsort(-w[top], kind="stable")]   # the kmax largest, largest first
         cum = np.cumsum(w[order])
-        nh = int(np.searchsorted(cum, total * (1.0 - 1.0 / HOT_SPLIT**2))) + 1
+        nh = min(int(np.searchsorted(cum, total * (1.0 - 1.0 / HOT_SPLIT**2))) + 1, len(order))
         nh = int(np.searchsorted(-w[order], -0.25 * w[order[nh - 1]], side="right"))   # and those of rate >= half
-        nh = min(nh, int(HOT_MAX * self.n))
         hot = float(cum[nh - 1]) if nh > 0 else 0.0
         cold = max(total - hot, 0.0)
         whole = target * np.sqrt(self.M_tot / total)   # one interval for all
         t2 = target / np.sqrt(2.0)
         full = t2 * np.sqrt(self.M_tot / cold) if cold > 0 else np.inf
         part = t2 * np.sqrt(self.M_tot / hot) if hot > 0 else np.inf
-        if nh == 0 or full < 2.0 * whole or part < 1.0:   # a hot set would not pay
+        if nh == 0 or part < 1.0 or hot <= 2.0 * total * nh / self.n:   # none, or not concentrated: one interval
             self.interval, self.hot = int(min(cap, max(1, np.floor(whole)))), None
             return
-        self.interval = int(min(cap, max(1, np.floor(full))))
+        self.interval = int(min(cap, max(1, np.floor(max(full, whole)))))
         self.hot = np.sort(order[:nh])
-        self.hot_interval = int(min(self.interval, max(1, np.floor(part))))
+        self.hot_interval = int(min(self.interval, hot_cap, max(1, np.floor(part))))
 
     def _collect(self, tags, acc, pot) -> None:
         """The long-range field (tree minus the short-range part) of every atom (by id) on every
-        rank: atoms change ranks while it is held; and max |a| of the whole field."""
+        rank: atoms change ranks while it is held; the body's frame (positions relative to the
+        centre of mass, the radius R of the uniform sphere of its inertia) and its surface gravity
+        G M / R^2, the scale of the relative errors (max |a| is set by the closest pair of point
+        masses: measured to jump 1-28x between evaluations of one impact, while max |a| of the
+        smooth field is G M / R^2 to 1-3 %); and the error of the held field (as
+        :func:`field_error`) with each particle's rate (:func:`_near.collect`)."""
+        from . import _near  # noqa: PLC0415
+
         _, gn = self._gn
-        buf = np.zeros((self.n, 4))
-        amax = float(np.sqrt(np.einsum("ij,ij->i", acc, acc).max())) if len(acc) else 0.0
-        cols = np.column_stack([acc - gn[:, :3], pot - gn[:, 3]])
-        held = self.acc_all is not None and self.x_rel is not None and self.since > 0
         ids = tags - 1
-        e2 = np.zeros(len(tags))
-        if held:   # what the held field would have applied now, against the fresh field
-            a = self.acc_all[ids] + gn[:, :3]
-            if self.corr_acc is not None:
-                a += self.corr_acc[ids]
-            dd = a - acc
-            e2 = np.einsum("ij,ij->i", dd, dd)
+        self._frame = _near.body_frame(self.X, self.M)   # X, M: every atom, every rank (the base call)
+        _, mt, R = self._frame
+        aref = self.G * mt / R**2 if R > 0 else 0.0
+        held = self.acc_all is not None and self.x_rel is not None and self.since > 0 and aref > 0
+        none = np.zeros((0, 3))
+        cols, rate, se2 = _near.collect(ids, np.ascontiguousarray(acc), np.ascontiguousarray(pot), gn,
+                                        self.acc_all if held else none,
+                                        self.corr_acc if held and self.corr_acc is not None else none,
+                                        held, self.M, self.t_eval, self.ncall, self._rates, aref or 1.0)
         if self.size > 1:
             from .gravity import allgather_by_id  # noqa: PLC0415
 
-            allgather_by_id(self.comm, tags, cols, buf)
-            amax = float(self.comm.allreduce(amax, op=_mpi.mpi().MAX))
-        else:
-            buf[tags - 1] = cols
-        self._amax = amax
-        mt = float(self.M.sum())
-        self._error = None
-        if held and amax > 0 and mt > 0:
-            # error rate of each particle: its error over the age of its field (calls)
-            rate = np.sqrt(e2) / amax / np.maximum(1, self.ncall - self.t_eval[ids])
-            if self.size > 1:
-                from .gravity import allgather_by_id  # noqa: PLC0415
-
+            buf = allgather_by_id(self.comm, tags, cols, np.zeros((self.n, 4)))
+            se2 = float(self.comm.allreduce(se2))
+            if held:
                 rates = allgather_by_id(self.comm, tags, rate[:, None], np.zeros((self.n, 1)))[:, 0]
-                s2 = float(self.comm.allreduce(float(np.dot(self.M[ids], e2))))
-            else:
-                rates = np.zeros(self.n)
-                rates[ids] = rate
-                s2 = float(np.dot(self.M[ids], e2))
-            self._error = float(np.sqrt(s2 / mt) / amax)
+        else:
+            buf = _near.scatter_rows(cols, ids, self.n)
+            if held:
+                rates = _near.scatter_rows(rate[:, None], ids, self.n)[:, 0]
+        self._error = None
+        if held:
+            # error rate of each particle: its error over the age of its field (calls); a field
+            # re-evaluated in this very call (a hot set or partial refresh before a full
+            # evaluation was found due) says nothing: its particles keep their last rate (measured
+            # 2026-12-15: else the hot set, just refreshed, drops out of the next one, and its
+            # error returns at the next full evaluation, 1.0e-3 against a 6e-4 target)
+            self._error = float(np.sqrt(se2 / mt) / aref)
             self._rates = rates
         self.acc_all, self.pot_all = np.ascontiguousarray(buf[:, :3]), np.ascontiguousarray(buf[:, 3])
+
+
+def surface_gravity(x: np.ndarray, m: np.ndarray, G: float = 6.674e-11) -> float:
+    """G M / R^2 (m/s^2) of the uniform sphere with the mass and the moment of inertia of the
+    particles x (N, 3) m, m (N,) kg about their centre of mass: R^2 = 5/3 <|x - x_cm|^2>_m."""
+    m = np.asarray(m, dtype=np.float64)
+    mt = float(m.sum())
+    if not mt > 0:
+        return 0.0
+    p = x - (m @ x) / mt
+    r2 = float(np.dot(m, np.einsum("ij,ij->i", p, p))) / mt
+    return G * mt / (5.0 / 3.0 * r2) if r2 > 0 else 0.0
+
+
+def field_error(a: np.ndarray, a_ref: np.ndarray, x: np.ndarray, m: np.ndarray, G: float = 6.674e-11) -> float:
+    """Relative error of a field a (N, 3) against a_ref (N, 3) m/s^2 on particles x (N, 3) m of
+    masses m (N,) kg: the mass-weighted rms of |a - a_ref| over the body's surface gravity
+    (:func:`surface_gravity`). The measure of ``gravity_tolerance`` and of the summary's
+    ``gravity_error_*``."""
+    m = np.asarray(m, dtype=np.float64)
+    d = a - a_ref
+    return float(np.sqrt(np.dot(m, np.einsum("ij,ij->i", d, d)) / m.sum())) / surface_gravity(x, m, G)
 
 
 class RubbleRunner:
@@ -663,8 +707,8 @@ class RubbleRunner:
             k = int(state["k"]) + 1
             self.series = {kk: list(v) for kk, v in state.get("series", {}).items()}
             self._prior = dict(state.get("counters", {}))
-            if self.coupler is not None and state.get("gravity_interval"):
-                self.coupler.interval = int(state["gravity_interval"])
+            if self.coupler is not None and state.get("gravity_schedule"):
+                self.coupler.set_schedule(state["gravity_schedule"])
             self.log.info("lammps-rubble: resuming from %s (t = %.6g s, step %d)", state["file"], state["time"],
                           state["step"])
         self._setup_step = s.step()
@@ -815,7 +859,7 @@ class RubbleRunner:
         if self.rank == 0:   # counters and observables up to the restart (a resume adds its own set-up)
             st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(), "series": self.series,
                   "counters": self._counters(),
-                  "gravity_interval": None if self.coupler is None else self.coupler.interval}
+                  "gravity_schedule": None if self.coupler is None else self.coupler.schedule()}
             tmp = self.workdir / (RESTART_STATE + ".tmp")
             tmp.write_text(json.dumps(st))
             tmp.replace(self.workdir / RESTART_STATE)
