@@ -506,6 +506,36 @@ def eval_lists(P, ms, idx, lo, hi, node, depth, zeta, quad, pp_ptr, pp, pc_ptr, 
     return acc, pot
 
 
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _direct_sum(P, ms, i, src, zeta):  # pragma: no cover - compiled
+    """Acceleration and potential at particle slot i from the slots src (i itself skipped),
+    double precision, in src order."""
+    xi = P[0, i]
+    yi = P[1, i]
+    zi = P[2, i]
+    ax = 0.0
+    ay = 0.0
+    az = 0.0
+    p = 0.0
+    for u in range(src.shape[0]):
+        j = src[u]
+        if j == i:
+            continue
+        dx = P[0, j] - xi
+        dy = P[1, j] - yi
+        dz = P[2, j] - zi
+        r2 = dx * dx + dy * dy + dz * dz + zeta
+        if r2 > 1e-36:
+            rinv = 1.0 / np.sqrt(r2)
+            mr = ms[j] * rinv
+            mr3 = mr * rinv * rinv
+            ax += mr3 * dx
+            ay += mr3 * dy
+            az += mr3 * dz
+            p -= mr
+    return ax, ay, az, p
+
+
 @numba.njit(parallel=True, cache=True, error_model="numpy")
 def add_direct(P, ms, idx, lo, hi, depth, leafmask, esc, zeta, acc, pot):  # pragma: no cover - compiled
     """The particles ``esc`` (tree-order slots, ascending; their masses were 0 in the tree sums)
@@ -516,59 +546,24 @@ def add_direct(P, ms, idx, lo, hi, depth, leafmask, esc, zeta, acc, pot):  # pra
     n = P.shape[1]
     first = (1 << depth) - 1
     nleaf = 1 << depth
-    k = esc.shape[0]
     is_esc = np.zeros(n, dtype=np.uint8)
-    for u in range(k):
+    for u in range(esc.shape[0]):
         is_esc[esc[u]] = 1
+    every = np.arange(n)
     for q in prange(nleaf):
         if not leafmask[q]:
             continue
         A = first + q
         for i in range(lo[A], hi[A]):
-            xi = P[0, i]
-            yi = P[1, i]
-            zi = P[2, i]
-            ax = 0.0
-            ay = 0.0
-            az = 0.0
-            p = 0.0
+            o = idx[i]
             if is_esc[i]:
-                for j in range(n):
-                    if j == i:
-                        continue
-                    dx = P[0, j] - xi
-                    dy = P[1, j] - yi
-                    dz = P[2, j] - zi
-                    r2 = dx * dx + dy * dy + dz * dz + zeta
-                    if r2 > 1e-36:
-                        rinv = 1.0 / np.sqrt(r2)
-                        mr = ms[j] * rinv
-                        mr3 = mr * rinv * rinv
-                        ax += mr3 * dx
-                        ay += mr3 * dy
-                        az += mr3 * dz
-                        p -= mr
-                o = idx[i]
+                ax, ay, az, p = _direct_sum(P, ms, i, every, zeta)
                 acc[o, 0] = ax
                 acc[o, 1] = ay
                 acc[o, 2] = az
                 pot[o] = p
             else:
-                for u in range(k):
-                    j = esc[u]
-                    dx = P[0, j] - xi
-                    dy = P[1, j] - yi
-                    dz = P[2, j] - zi
-                    r2 = dx * dx + dy * dy + dz * dz + zeta
-                    if r2 > 1e-36:
-                        rinv = 1.0 / np.sqrt(r2)
-                        mr = ms[j] * rinv
-                        mr3 = mr * rinv * rinv
-                        ax += mr3 * dx
-                        ay += mr3 * dy
-                        az += mr3 * dz
-                        p -= mr
-                o = idx[i]
+                ax, ay, az, p = _direct_sum(P, ms, i, esc, zeta)
                 acc[o, 0] += ax
                 acc[o, 1] += ay
                 acc[o, 2] += az

@@ -99,6 +99,20 @@ def scatter_rows(rows, ids, n):  # pragma: no cover - compiled
 NCHUNK = 16
 
 
+@numba.njit(cache=True)
+def _combine(part, col_max):  # pragma: no cover - compiled
+    """The chunks' partial results part (NCHUNK, k) combined in chunk order: sums, and the
+    maximum in column col_max (-1: none)."""
+    tot = np.zeros(part.shape[1])
+    for c in range(part.shape[0]):
+        for k in range(part.shape[1]):
+            if k == col_max:
+                tot[k] = max(tot[k], part[c, k])
+            else:
+                tot[k] += part[c, k]
+    return tot
+
+
 @numba.njit(parallel=True, cache=True)
 def mass_moments(x, m):  # pragma: no cover - compiled
     """(sum m, sum m x, sum m y, sum m z) of the rows x (N, 3), m (N,)."""
@@ -119,10 +133,7 @@ def mass_moments(x, m):  # pragma: no cover - compiled
         part[c, 1] = c0
         part[c, 2] = c1
         part[c, 3] = c2
-    s = np.zeros(4)
-    for c in range(NCHUNK):
-        for k in range(4):
-            s[k] += part[c, k]
+    s = _combine(part, -1)
     return s[0], s[1], s[2], s[3]
 
 
@@ -196,13 +207,7 @@ def held_pass(f, x, near, x_rel, x_rel_full, m, scale, acc, pot, cm, R, GM, aref
         part[c, 3] = s_f2
         part[c, 4] = s_fe2
         part[c, 5] = en
-    tot = np.zeros(6)
-    for c in range(NCHUNK):
-        for k in range(6):
-            if k == 1:
-                tot[1] = max(tot[1], part[c, 1])
-            else:
-                tot[k] += part[c, k]
+    tot = _combine(part, 1)
     ia2 = 1.0 / (aref * aref)
     return tot[0], np.sqrt(tot[1]), tot[2] * ia2, tot[3], tot[4] * ia2, 0.5 * ramp * tot[5]
 
