@@ -386,6 +386,49 @@ def test_held_gravity_in_an_impact_meets_the_tolerance(tmp_path):
     assert old_summ["gravity_error_max"] > 5 * tol
 
 
+def test_error_scale_and_rates_at_a_full_evaluation():
+    """The scale of the held field's errors, rubble.surface_gravity, is G M / R^2 of the uniform
+    sphere (a lattice ball: the ball of its volume to (dx/R)^2; broken on purpose, R^2 = <r^2>
+    without the 5/3 of a uniform sphere is 67 % off), field_error is relative to it, and
+    _near.collect gives each atom its error rate |a_held - a_fresh| / scale / age, except an atom
+    evaluated in the measuring call itself (age 0), which keeps its last rate (broken on purpose:
+    the rate e / scale / max(1, age) of a just-refreshed field is 0, and the hot set it belonged
+    to dropped out of the next one)."""
+    from rubblebridge_lammps import _near
+    from rubblebridge_lammps import rubble as R
+
+    G = 6.674e-11
+    x = P.lattice_sphere(10.0, 1.0)
+    m = np.full(len(x), 3.0)
+    r_ball = (3.0 * len(x) / (4.0 * np.pi)) ** (1.0 / 3.0)
+    g_ball = G * m.sum() / r_ball**2
+    assert abs(R.surface_gravity(x, m, G) / g_ball - 1.0) < (1.0 / 10.0) ** 2
+    p = x - x.mean(axis=0)
+    assert abs(G * m.sum() / np.mean(np.sum(p * p, axis=1)) / g_ball - 1.0) > 0.5
+    a = np.random.default_rng(3).normal(size=x.shape) * g_ball
+    shift = 1e-3 * R.surface_gravity(x, m, G) * np.array([0.6, 0.8, 0.0])
+    assert R.field_error(a + shift, a, x, m, G) == pytest.approx(1e-3, rel=1e-9)
+
+    ncall = 10
+    ids = np.array([2, 0, 3, 1])                       # local order != id order
+    fresh = np.arange(12.0).reshape(4, 3)
+    held = np.zeros((4, 3))
+    held[ids] = fresh + np.array([[3.0, 0, 0], [0, 4.0, 0], [0, 0, 1.0], [2.0, 0, 0]])
+    near = np.zeros((4, 4))
+    t_eval = np.array([ncall - 2, ncall - 1, ncall, ncall - 4])   # by id; id 2 evaluated in this call
+    last = np.array([0.1, 0.2, 7.0, 0.4])
+    mass = np.array([1.0, 2.0, 3.0, 4.0])
+    cols, rate, se2 = _near.collect(ids, fresh, np.zeros(4), near, held, np.zeros((0, 3)), True, mass, t_eval,
+                                    ncall, last, 0.5)
+    np.testing.assert_array_equal(cols[:, :3], fresh)
+    e = np.array([3.0, 4.0, 1.0, 2.0])               # |held - fresh| of the local atoms
+    age = ncall - t_eval[ids]
+    expect = np.where(age > 0, e / 0.5 / np.maximum(age, 1), last[ids])
+    np.testing.assert_allclose(rate, expect, rtol=1e-15)
+    assert rate[0] == 7.0 and (e / 0.5 / np.maximum(age, 1))[0] != 7.0
+    assert se2 == pytest.approx(float(np.dot(mass[ids], e**2)), rel=1e-15)
+
+
 def test_interval_plan_from_measured_rates():
     """The intervals after a full evaluation (RefreshingGravity._plan): 1 % of the particles with
     a 100x error rate become the hot set, re-evaluated alone at a short interval, the rest at a long

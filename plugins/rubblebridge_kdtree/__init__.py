@@ -392,7 +392,7 @@ class KDTreeGravity(GravityBackend):
             P, ms = _tree.gather(tr.scaled(x), m, tr.idx)
             exc = _tree.excursions(P, tr.lo, tr.hi, tr.box, tr.depth)
             esc = np.flatnonzero(exc > o.r_save)
-            self.last_excursion = float(exc.max()) if n else 0.0
+            self.last_excursion = float(exc.max())
             if len(esc) <= o.n_direct:
                 mt = ms
                 if len(esc):

@@ -417,17 +417,24 @@ class RefreshingGravity(GravityCoupler):
             gn = self._short(nlocal)
             self._gn = (tags, gn)
             self.ncall += 1
+            xn = None   # all positions (by id), gathered once in this call when needed
+
+            def positions():
+                nonlocal xn
+                if xn is None:
+                    xn = self._positions(tags, xl)
+                return xn
+
             why = self._due()
             if why == "hot":   # the hot set alone, then held
-                self._refresh_part(self._positions(tags, xl), tags, gn, self.hot)
+                self._refresh_part(positions(), tags, gn, self.hot)
                 self.why["hot"] = self.why.get("hot", 0) + 1
                 self.hot_since = 0
                 why = None
             if why is None:
                 why = self._apply_held(tags, xl, gn, f)
             if why == "tolerance":
-                xn = self._positions(tags, xl)
-                d = self._stats(xn)[0]
+                d = self._stats(positions())[0]
                 sel = self._choose(xn, d)
                 if sel is not None:
                     self._refresh_part(xn, tags, gn, sel)
@@ -435,7 +442,7 @@ class RefreshingGravity(GravityCoupler):
                     why = self._apply_held(tags, xl, gn, f, decide=False)
             if why is not None:
                 if self.x_rel is not None and self.since > 0:   # the field this call would apply,
-                    self._correct(self._positions(tags, xl))   # measured against the fresh one
+                    self._correct(positions())                 # measured against the fresh one
                 return why
             self.since += 1
             self.hot_since += 1
@@ -538,8 +545,9 @@ class RefreshingGravity(GravityCoupler):
         other of at least half the rate of the last of those (at most HOT_MAX of the particles),
         is re-evaluated alone every ``hot_interval`` calls, everything every ``interval`` calls,
         so that each part's error, extrapolated linearly in its age, is ERROR_TARGET x tolerance /
-        sqrt 2 (no hot set where its mean m r^2 is under twice the mean of all); the full interval is never shorter than the one without a hot set (ERROR_TARGET x
-        tolerance for all), which the hot set's refreshes only improve on. Each interval is at most
+        sqrt 2 (no hot set where its mean m r^2 is under twice the mean of all); the full interval
+        is never shorter than the one without a hot set (ERROR_TARGET x tolerance for all), which
+        the hot set's refreshes only improve on. Each interval is at most
         GROWTH_MAX x the age it was measured at (k; the hot set's last interval). The hot set's own
         error at its re-evaluations is not used: at age 1 it is dominated by the tree's rebuilds
         (kdtree ``n_steps``; ~1.4e-4), which drove the error to 4.3e-3 when tried."""
@@ -585,7 +593,7 @@ class RefreshingGravity(GravityCoupler):
         ids = tags - 1
         self._frame = _near.body_frame(self.X, self.M)   # X, M: every atom, every rank (the base call)
         _, mt, R = self._frame
-        aref = self.G * mt / R**2 if R > 0 else 0.0
+        aref = self.G * mt / R**2 if R > 0 else 0.0   # surface_gravity(X, M, G), from the frame
         held = self.acc_all is not None and self.x_rel is not None and self.since > 0 and aref > 0
         none = np.zeros((0, 3))
         cols, rate, se2 = _near.collect(ids, np.ascontiguousarray(acc), np.ascontiguousarray(pot), gn,
@@ -618,13 +626,10 @@ class RefreshingGravity(GravityCoupler):
 def surface_gravity(x: np.ndarray, m: np.ndarray, G: float = 6.674e-11) -> float:
     """G M / R^2 (m/s^2) of the uniform sphere with the mass and the moment of inertia of the
     particles x (N, 3) m, m (N,) kg about their centre of mass: R^2 = 5/3 <|x - x_cm|^2>_m."""
-    m = np.asarray(m, dtype=np.float64)
-    mt = float(m.sum())
-    if not mt > 0:
-        return 0.0
-    p = x - (m @ x) / mt
-    r2 = float(np.dot(m, np.einsum("ij,ij->i", p, p))) / mt
-    return G * mt / (5.0 / 3.0 * r2) if r2 > 0 else 0.0
+    from . import _near  # noqa: PLC0415
+
+    _, mt, R = _near.body_frame(np.ascontiguousarray(x, dtype=np.float64), np.asarray(m, dtype=np.float64))
+    return G * mt / R**2 if R > 0 else 0.0
 
 
 def field_error(a: np.ndarray, a_ref: np.ndarray, x: np.ndarray, m: np.ndarray, G: float = 6.674e-11) -> float:
