@@ -138,7 +138,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ref-steps", type=int, default=3)
     ap.add_argument("--ranks", type=int, default=0, help="also run lammps-rubble under mpirun -np RANKS")
     ap.add_argument("--gravity", action="store_true", help="gravity share with the refresh policy")
-    ap.add_argument("--sample", type=int, default=3, help="--gravity: error at every SAMPLE-th call")
+    ap.add_argument("--sample", type=int, default=3, help="--gravity: error at every SAMPLE-th call (0: not sampled)")
     ap.add_argument("--old", action="store_true", help="--gravity: also the last session's policy")
     ap.add_argument("--skip-reference", action="store_true")
     ap.add_argument("--skip-smd", action="store_true")
@@ -210,7 +210,7 @@ def main(argv=None) -> int:
               f"{s['gravity_callback_s']:.1f} s of {s['wall_run_s']:.1f} s); error measured at the "
               f"{s['gravity_error_checks']} full evaluations: mean {s['gravity_error_mean']:.2e}, "
               f"max {s['gravity_error_max']:.2e}")
-        for name, opts in (("default", {}),) + ((("old", OLD_POLICY),) if a.old else ()):
+        for name, opts in ((("default", {}),) + ((("old", OLD_POLICY),) if a.old else ())) * (a.sample > 0):
             errs, ss = sampled_errors(setup, a.steps, a.sample, **opts)
             print(f"  {name} policy: applied-field error (rubble.field_error: mass-weighted rms, of G M / R^2) at {len(errs)} sampled calls: "
                   f"mean {errs.mean():.2e}, max {errs.max():.2e}; {ss['gravity_refreshes']} full evaluations; "

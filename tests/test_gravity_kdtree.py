@@ -282,6 +282,64 @@ def test_reuse_equals_fresh_evaluation_over_same_lists():
     assert np.percentile(ea, 99) < 1.2 * np.percentile(ef, 99) + 1e-4
 
 
+def test_lists_stored_in_one_walk_whatever_the_buffer_guess():
+    """make_lists stores the lists in one walk into buffers sized by a guess; leaves beyond it
+    are walked again: the lists are those of a counting walk followed by a filling one, for any
+    guess, all leaves or some; a tree built for a few targets (a hot set) lists their leaves,
+    a full call on it then lists the rest and gives the bits of the full lists."""
+    from rubblebridge_kdtree import _interact, all_leaves, build_tree, evaluate_lists, make_lists
+
+    n = 3000
+    x0 = uniform_sphere(n, R=50.0, seed=27)
+    m = np.random.default_rng(28).uniform(1e6, 3e6, n)
+    tree = build_tree(x0, m, kd().options)[0]
+    every = all_leaves(tree)
+    some = every.copy()
+    some[1::3] = 0
+    for mask in (every, some):
+        t = tree
+        npp, npc = _interact.count_lists(t.lo, t.hi, t.wk, t.ctr, t.rcell, t.depth, numba.get_num_threads(), mask)
+        ref = (np.r_[0, np.cumsum(npp)], np.r_[0, np.cumsum(npc)])
+        seen = set()
+        for guess in (None, (1, 1), (0.5 * npp[mask == 1].mean(), 0.9 * npc[mask == 1].mean()), (1e3, 1e4)):
+            L = make_lists(tree, mask, guess)
+            np.testing.assert_array_equal(L.pp_ptr, ref[0])
+            np.testing.assert_array_equal(L.pc_ptr, ref[1])
+            seen.add((L.pp.tobytes(), L.pc.tobytes()))
+        # the guesses reach both paths: all stored in the one walk, and most leaves walked again
+        caps = {"tiny": (8, 8), "ample": (int(npp.sum()) + 1, int(npc.sum()) + 1)}
+        rest = {k: _interact.make_lists(t.lo, t.hi, t.wk, t.ctr, t.rcell, t.depth, 1, mask, *c)[-1]
+                for k, c in caps.items()}
+        assert rest["ample"] == 0 and rest["tiny"] > 0.9 * mask.sum()
+        assert len(seen) == 1   # the same lists whether all, some or none of the leaves fitted
+        # and they are the lists the documented criterion gives (the filling walk)
+        pp = np.empty(ref[0][-1], dtype=np.int32)
+        pc = np.empty(ref[1][-1], dtype=np.int32)
+        rows, unused = np.empty((1, 0), dtype=np.int32), np.empty(0, dtype=np.int64)
+        _interact._walk_all(t.lo, t.hi, t.wk, t.ctr, t.rcell, t.depth, numba.get_num_threads(), _interact.FILL,
+                            ref[0], pp, ref[1], pc, npp, npc, mask, rows, rows, unused, unused, unused)
+        assert seen == {(pp.tobytes(), pc.tobytes())}
+    # the hot-set path: a build for a few targets, then full calls on the kept tree
+    hot = np.arange(0, n, 97)
+    g = kd(n_steps=10)
+    g.evaluate(x0, m, targets=hot)
+    tree, part = g.tree, g.listed.copy()
+    assert 0 < part.sum() < 0.2 * part.size
+    full = make_lists(tree)
+    rng = np.random.default_rng(29)
+    for k in range(2):
+        xk = x0 + rng.normal(size=x0.shape) * 1e-3
+        a, p = g.evaluate(xk, m)
+        assert g.last_reused and g.tree is tree and g.listed.sum() == part.size
+        fa, fp = evaluate_lists(tree, full, xk, m, g.options)
+        np.testing.assert_array_equal(a, fa)
+        np.testing.assert_array_equal(p, fp)
+    # broken on purpose: the moments of the build (not of the current positions) in the sums
+    # change the bits the comparison checks
+    sa, _ = evaluate_lists(tree, full, x0, m, g.options)
+    assert np.abs(sa - a).max() > 1e-6 * np.abs(a).max()
+
+
 def test_first_evaluate_equals_compute():
     x = clumpy(5000, seed=31) * 100.0
     m = np.full(5000, 1e7)

@@ -35,6 +35,10 @@ Algorithm (numba, parallel over leaves, ``cache=True``, no jitclass):
   statement above for A too, so the accuracy is that of the per-leaf walk or
   better (measured on the clumpy set at N = 1e6: 3 % more PC cells, the walk
   2x cheaper). Cells larger than the group are decided by the group test only.
+  Stored lists (:func:`make_lists`, for tree reuse) come from one walk that writes
+  them into per-thread buffers sized from the last lists' length per leaf; only the
+  leaves that did not fit are walked again (measured at 1e5: 32-35 ms, against
+  51-65 ms for a counting walk followed by a filling one; the same lists).
 * **Evaluation.** Per leaf (numba ``prange``, groups of 4 leaves interleaved over
   the threads): PP sums within the leaf in double precision; PP sums with
   other leaves and PC sums in single precision on coordinates relative to the
@@ -66,8 +70,10 @@ Algorithm (numba, parallel over leaves, ``cache=True``, no jitclass):
   plus the direct terms (:func:`_interact.add_direct`).
 * **Targets** (:meth:`KDTreeGravity.compute_on`, ``evaluate(..., targets=)``): the
   tree is built over all particles, but only the leaves that hold a target are
-  walked and evaluated (their groups' phase 1 included). A leaf's lists and sums do
-  not depend on which other leaves are evaluated, so every target gets the same bits
+  walked (their groups' phase 1 included), and in them only the targets are summed
+  (a hot set of 4.8e3 particles of a 1e5 impact sits in 607 leaves holding 7.4e3).
+  A leaf's lists and a particle's sums do not depend on which others are evaluated,
+  so every target gets the same bits
   as in the full evaluation: a field split over MPI ranks (each rank its own atoms,
   the same tree on every rank) does not depend on the number of ranks. Stored lists
   cover the leaves evaluated so far since the build; a call that needs more leaves
@@ -82,6 +88,7 @@ Units SI: positions m, masses kg, accelerations m s^-2, potentials J/kg.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -147,6 +154,13 @@ class Tree:
 
     def scaled(self, x: np.ndarray) -> np.ndarray:
         return (x - self.origin) * (1.0 / self.scale)
+
+    @functools.cached_property
+    def slot(self) -> np.ndarray:
+        """Tree slot of each particle (N,): the inverse of ``idx``."""
+        inv = np.empty(self.n, dtype=np.int64)
+        inv[self.idx] = np.arange(self.n)
+        return inv
 
 
 @dataclass(frozen=True)
@@ -231,25 +245,43 @@ def all_leaves(tree: Tree) -> np.ndarray:
     return np.ones(1 << tree.depth, dtype=np.uint8)
 
 
-def leaf_mask(tree: Tree, targets: np.ndarray) -> np.ndarray:
-    """Leaf mask (2**depth,) uint8 of the leaves holding the particles ``targets`` (original indices)."""
-    inv = np.empty(tree.n, dtype=np.int64)
-    inv[tree.idx] = np.arange(tree.n)
+def target_masks(tree: Tree, targets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(leaf mask (2**depth,), particle mask (N,) by tree slot), uint8, of the particles
+    ``targets`` (original indices; None: all) and the leaves holding them."""
+    if targets is None:
+        return all_leaves(tree), np.ones(tree.n, dtype=np.uint8)
+    slots = tree.slot[targets]
     first = (1 << tree.depth) - 1
-    leaf = np.searchsorted(tree.lo[first:], inv[targets], side="right") - 1
+    leaf = np.searchsorted(tree.lo[first:], slots, side="right") - 1
     mask = np.zeros(1 << tree.depth, dtype=np.uint8)
     mask[leaf] = 1
-    return mask
+    pm = np.zeros(tree.n, dtype=np.uint8)
+    pm[slots] = 1
+    return mask, pm
 
 
-def make_lists(tree: Tree, leafmask: np.ndarray | None = None) -> Lists:
+#: list entries per leaf assumed by :func:`make_lists` before any lists are known (PP leaves,
+#: PC cells): at the defaults 93 and 560 per leaf were measured in a 1e5-particle ball
+LIST_GUESS = (128, 768)
+
+
+def make_lists(tree: Tree, leafmask: np.ndarray | None = None,
+               per_leaf: tuple[float, float] | None = None) -> Lists:
     """Interaction lists of the leaves of ``tree`` selected by ``leafmask`` (default: every
-    leaf; the others get empty lists)."""
+    leaf; the others get empty lists). One walk stores them in per-thread buffers sized for
+    ``per_leaf`` (PP leaves, PC cells) entries per leaf (default :data:`LIST_GUESS`; 1.25x
+    and a margin are added), the leaves beyond that are walked again: the guess changes the
+    cost, never the lists (measured at 1e5: 60 ms with a counting walk first, ~35 ms in one)."""
     from . import _interact
 
     t = tree
     mask = all_leaves(t) if leafmask is None else leafmask
-    return Lists(*_interact.make_lists(t.lo, t.hi, t.wk, t.ctr, t.rcell, t.depth, _nthreads(), mask))
+    nth = _nthreads()
+    gpp, gpc = LIST_GUESS if per_leaf is None else per_leaf
+    nl = int(np.count_nonzero(mask))
+    cap = [int(1.25 * g * nl / nth) + 4 * int(g) + 64 for g in (gpp, gpc)]
+    *arrays, rest = _interact.make_lists(t.lo, t.hi, t.wk, t.ctr, t.rcell, t.depth, nth, mask, *cap)
+    return Lists(*arrays)
 
 
 def _mass_scale(m: np.ndarray) -> float:
@@ -278,7 +310,8 @@ def evaluate_lists(tree: Tree, lists: Lists, x: np.ndarray, m: np.ndarray,
     mask = all_leaves(tree) if leafmask is None else leafmask
     acc, pot = _interact.eval_lists(P, ms, tree.idx, tree.lo, tree.hi, node, tree.depth,
                                     options.softening / tree.scale**2, options.quadrupole,
-                                    lists.pp_ptr, lists.pp, lists.pc_ptr, lists.pc, _nthreads(), mask)
+                                    lists.pp_ptr, lists.pp, lists.pc_ptr, lists.pc, _nthreads(), mask,
+                                    np.ones(tree.n, dtype=np.uint8))
     return _finish(acc, pot, tree.scale, mscale, options)
 
 
@@ -300,6 +333,7 @@ class KDTreeGravity(GravityBackend):
         self.tree: Tree | None = None
         self.lists: Lists | None = None
         self.listed: np.ndarray | None = None   # leaf mask of the stored lists
+        self._per_leaf: tuple[float, float] | None = None   # list entries per leaf, last lists made
         self._served = 0
         self.last_reused = False
         self.last_excursion = math.nan
@@ -337,9 +371,9 @@ class KDTreeGravity(GravityBackend):
         o = self.options
         mscale = _mass_scale(m)
         t, P, ms = build_tree(x, m / mscale, o)
-        mask = all_leaves(t) if targets is None else leaf_mask(t, targets)
+        mask, pm = target_masks(t, targets)
         acc, pot, npp, npc = _interact.fused(P, ms, t.idx, t.lo, t.hi, t.node, t.wk, t.ctr, t.rcell, t.depth,
-                                             o.softening / t.scale**2, o.quadrupole, _nthreads(), mask)
+                                             o.softening / t.scale**2, o.quadrupole, _nthreads(), mask, pm)
         self.last_stats = self._stats(t, npp, npc, mask)
         return _finish(acc, pot, t.scale, mscale, o)
 
@@ -374,8 +408,15 @@ class KDTreeGravity(GravityBackend):
         if self.lists is not None and self.listed is not None and not np.any(mask & ~self.listed):
             return self.lists
         union = mask if self.listed is None else (mask | self.listed)
-        self.lists, self.listed = make_lists(tr, union), union
+        self.lists, self.listed = self._make_lists(tr, union), union
         return self.lists
+
+    def _make_lists(self, tr: Tree, mask: np.ndarray) -> Lists:
+        """:func:`make_lists` with its buffers sized by the last lists' entries per leaf."""
+        L = make_lists(tr, mask, self._per_leaf)
+        nl = max(int(np.count_nonzero(mask)), 1)
+        self._per_leaf = (L.n_pp_leaves / nl, L.n_pc / nl)
+        return L
 
     def _evaluate(self, x, m, t, targets=None):
         o = self.options
@@ -399,13 +440,13 @@ class KDTreeGravity(GravityBackend):
                     mt = ms.copy()
                     mt[esc] = 0.0
                 node = _tree.moments(P, mt, tr.lo, tr.hi, tr.box, tr.depth, False)[0]
-                mask = all_leaves(tr) if targets is None else leaf_mask(tr, targets)
+                mask, pm = target_masks(tr, targets)
                 L = self._lists_for(tr, mask)
                 zeta = o.softening / tr.scale**2
                 acc, pot = _interact.eval_lists(P, mt, tr.idx, tr.lo, tr.hi, node, tr.depth, zeta, o.quadrupole,
-                                                L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask)
+                                                L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask, pm)
                 if len(esc):
-                    _interact.add_direct(P, ms, tr.idx, tr.lo, tr.hi, tr.depth, mask, esc, zeta, acc, pot)
+                    _interact.add_direct(P, ms, tr.idx, tr.lo, tr.hi, tr.depth, mask, esc, zeta, acc, pot, pm)
                 acc, pot = _finish(acc, pot, tr.scale, mscale, o)
                 self.last_direct = len(esc)
                 reused = True
@@ -415,11 +456,11 @@ class KDTreeGravity(GravityBackend):
             from . import _interact
 
             tr, P, ms = build_tree(x, m, o)
-            mask = all_leaves(tr) if targets is None else leaf_mask(tr, targets)
-            L = make_lists(tr, mask)
+            mask, pm = target_masks(tr, targets)
+            L = self._make_lists(tr, mask)
             acc, pot = _interact.eval_lists(P, ms, tr.idx, tr.lo, tr.hi, tr.node, tr.depth,
                                             o.softening / tr.scale**2, o.quadrupole,
-                                            L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask)
+                                            L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask, pm)
             acc, pot = _finish(acc, pot, tr.scale, mscale, o)
             self.tree, self.lists, self.listed = (tr, L, mask) if o.reuse else (None, None, None)
             self._served = 1

@@ -166,9 +166,10 @@ _group_level = numba.njit(cache=True)(group_level)
 
 @numba.njit(cache=True, fastmath=True, error_model="numpy")
 def eval_leaf(a, b, pp, npp, pc, npc, P, ms, lo, hi, node, zeta, quad,
-              sx, sy, sz, sm, cb, idx, acc, pot):  # pragma: no cover - compiled
-    """Accelerations and potentials of the particles [a, b) of one leaf from its
-    lists; writes acc[idx[s]], pot[idx[s]] (original order)."""
+              sx, sy, sz, sm, cb, idx, acc, pot, pm):  # pragma: no cover - compiled
+    """Accelerations and potentials of the particles [a, b) of one leaf with pm set (the
+    targets, by tree slot) from its lists; writes acc[idx[s]], pot[idx[s]] (original order).
+    A particle's sums do not depend on which others are evaluated."""
     # cells in single precision, relative to the leaf's first particle (the
     # offsets of accepted cells are >= R_open, so relative rounding ~1e-7)
     o0 = P[0, a]
@@ -208,6 +209,8 @@ def eval_leaf(a, b, pp, npp, pc, npc, P, ms, lo, hi, node, zeta, quad,
     half = np.float32(0.5)
     c25 = np.float32(2.5)
     for i in range(a, b):
+        if not pm[i]:
+            continue
         xi = P[0, i]
         yi = P[1, i]
         zi = P[2, i]
@@ -353,19 +356,30 @@ def _walk_buffers():  # pragma: no cover - compiled
             np.empty(1024, dtype=np.int64), np.empty(1024, dtype=np.int64))
 
 
+COUNT, FILL, STORE = 0, 1, 2   # the modes of _walk_all
+
+
 @numba.njit(parallel=True, cache=True, error_model="numpy")
-def _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, fill, pp_ptr, pp, pc_ptr, pc,
-              npp_all, npc_all, leafmask):  # pragma: no cover - compiled
-    """Both walks of every leaf with leafmask set, group by group. fill = False: only
-    the list lengths, into npp_all, npc_all. fill = True: the lists themselves into
-    the CSR arrays (pp_ptr, pp, pc_ptr, pc) sized by a counting pass. A leaf's lists
-    do not depend on which other leaves are walked."""
+def _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, mode, pp_ptr, pp, pc_ptr, pc,
+              npp_all, npc_all, leafmask, bpp, bpc, owner, off_pp, off_pc):  # pragma: no cover - compiled
+    """Both walks of every leaf with leafmask set, group by group. A leaf's lists do not
+    depend on which other leaves are walked.
+
+    * COUNT: only the list lengths, into npp_all, npc_all;
+    * FILL: the lists into the CSR arrays (pp_ptr, pp, pc_ptr, pc) sized by a count;
+    * STORE: the lengths, and the lists of each thread's leaves one after the other in
+      its row of bpp, bpc (nthreads, capacity): each leaf's thread into owner and its
+      offsets in that row into off_pp, off_pc (left -1 where the row was full)."""
     nleaf, first, glev, sh, ngroups, gfirst = _layout(depth)
     act = _active_groups(lo, hi, depth, leafmask)
     nact = act.shape[0]
+    cap_pp = bpp.shape[1]
+    cap_pc = bpc.shape[1]
     for t in prange(nthreads):
         none = np.empty(0, dtype=np.int32)
         pcg, fr, frl, stack, lstack = _walk_buffers()
+        upp = 0
+        upc = 0
         for ga in range(t, nact, nthreads):
             g = act[ga]
             G = gfirst + g
@@ -375,16 +389,28 @@ def _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, fill, pp_ptr, pp, pc_ptr,
                 A = first + q
                 if hi[A] == lo[A] or not leafmask[q]:
                     continue
-                if fill:
+                if mode == FILL:
                     c0 = pc_ptr[q]
                     pc[c0:c0 + npcg] = pcg[:npcg]
                     walk_leaf(A, depth, fr, frl, nfr, wk, ctr, rcell, pp[pp_ptr[q]:pp_ptr[q + 1]],
                               pc[c0:pc_ptr[q + 1]], npcg, stack, lstack)
+                    continue
+                if mode == STORE and upc + npcg <= cap_pc:
+                    bpc[t, upc:upc + npcg] = pcg[:npcg]
+                    npp, npc = walk_leaf(A, depth, fr, frl, nfr, wk, ctr, rcell, bpp[t, upp:], bpc[t, upc:],
+                                         npcg, stack, lstack)
                 else:
                     npp, npc = walk_leaf(A, depth, fr, frl, nfr, wk, ctr, rcell, none, none, npcg,
                                          stack, lstack)
-                    npp_all[q] = npp
-                    npc_all[q] = npc
+                npp_all[q] = npp
+                npc_all[q] = npc
+                if mode == STORE:
+                    owner[q] = t
+                    if upp + npp <= cap_pp and upc + npc <= cap_pc:
+                        off_pp[q] = upp
+                        off_pc[q] = upc
+                        upp += npp
+                        upc += npc
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -395,15 +421,18 @@ def count_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask):  # pragma: n
     npc_all = np.zeros(nleaf, dtype=np.int64)
     ptr = np.zeros(1, dtype=np.int64)
     ids = np.empty(0, dtype=np.int32)
-    _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, False, ptr, ids, ptr, ids, npp_all, npc_all, leafmask)
+    rows = np.empty((1, 0), dtype=np.int32)
+    _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, COUNT, ptr, ids, ptr, ids, npp_all, npc_all, leafmask,
+              rows, rows, ptr, ptr, ptr)
     return npp_all, npc_all
 
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
-def fused(P, ms, idx, lo, hi, node, wk, ctr, rcell, depth, zeta, quad, nthreads, leafmask):  # pragma: no cover
+def fused(P, ms, idx, lo, hi, node, wk, ctr, rcell, depth, zeta, quad, nthreads, leafmask,
+          pm):  # pragma: no cover
     """Walk and evaluate leaf by leaf without storing the lists, the leaves with
-    leafmask set only. Returns acc (N, 3), pot (N,) (0 for the particles of the
-    other leaves) and the per-leaf list lengths npp, npc."""
+    leafmask set only, in them the particles with pm set (by tree slot). Returns acc
+    (N, 3), pot (N,) (0 for the other particles) and the per-leaf list lengths npp, npc."""
     n = P.shape[1]
     nleaf, first, glev, sh, ngroups, gfirst = _layout(depth)
     acc = np.zeros((n, 3))
@@ -447,33 +476,63 @@ def fused(P, ms, idx, lo, hi, node, wk, ctr, rcell, depth, zeta, quad, nthreads,
                 npp_all[q] = npp
                 npc_all[q] = npc
                 eval_leaf(lo[A], hi[A], pp, npp, pc, npc, P, ms, lo, hi, node, zeta, quad,
-                          sx, sy, sz, sm, cb, idx, acc, pot)
+                          sx, sy, sz, sm, cb, idx, acc, pot, pm)
     return acc, pot, npp_all, npc_all
 
 
+@numba.njit(parallel=True, cache=True)
+def _gather_rows(buf, owner, off, ptr, out):  # pragma: no cover - compiled
+    """out[ptr[q]:ptr[q+1]] = buf[owner[q], off[q]:...] for the leaves stored (off >= 0)."""
+    for q in prange(ptr.shape[0] - 1):
+        o = off[q]
+        if o >= 0:
+            k = ptr[q + 1] - ptr[q]
+            out[ptr[q]:ptr[q + 1]] = buf[owner[q], o:o + k]
+
+
 @numba.njit(cache=True, error_model="numpy")
-def make_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask):  # pragma: no cover
+def make_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask, cap_pp, cap_pc):  # pragma: no cover
     """Stored interaction lists: CSR arrays (pp_ptr, pp, pc_ptr, pc) over leaves
-    (empty for the leaves without leafmask)."""
+    (empty for the leaves without leafmask). One walk stores them into per-thread rows
+    of cap_pp, cap_pc entries (a guess of each thread's share); the leaves that did not
+    fit are walked again into their place. The lists do not depend on the guess."""
     nleaf = 1 << depth
-    npp_all, npc_all = count_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask)
+    bpp = np.empty((nthreads, max(cap_pp, 1)), dtype=np.int32)
+    bpc = np.empty((nthreads, max(cap_pc, 1)), dtype=np.int32)
+    npp_all = np.zeros(nleaf, dtype=np.int64)
+    npc_all = np.zeros(nleaf, dtype=np.int64)
+    owner = np.zeros(nleaf, dtype=np.int64)
+    off_pp = np.full(nleaf, -1, dtype=np.int64)
+    off_pc = np.full(nleaf, -1, dtype=np.int64)
     pp_ptr = np.zeros(nleaf + 1, dtype=np.int64)
     pc_ptr = np.zeros(nleaf + 1, dtype=np.int64)
+    ids = np.empty(0, dtype=np.int32)
+    _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, STORE, pp_ptr, ids, pc_ptr, ids, npp_all, npc_all, leafmask,
+              bpp, bpc, owner, off_pp, off_pc)
+    rest = np.zeros(nleaf, dtype=np.uint8)
+    nrest = 0
     for q in range(nleaf):
         pp_ptr[q + 1] = pp_ptr[q] + npp_all[q]
         pc_ptr[q + 1] = pc_ptr[q] + npc_all[q]
+        if leafmask[q] and off_pp[q] < 0 and hi[(1 << depth) - 1 + q] > lo[(1 << depth) - 1 + q]:
+            rest[q] = 1
+            nrest += 1
     pp = np.empty(pp_ptr[nleaf], dtype=np.int32)
     pc = np.empty(pc_ptr[nleaf], dtype=np.int32)
-    _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, True, pp_ptr, pp, pc_ptr, pc, npp_all, npc_all, leafmask)
-    return pp_ptr, pp, pc_ptr, pc
+    _gather_rows(bpp, owner, off_pp, pp_ptr, pp)
+    _gather_rows(bpc, owner, off_pc, pc_ptr, pc)
+    if nrest:
+        _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, FILL, pp_ptr, pp, pc_ptr, pc, npp_all, npc_all, rest,
+                  bpp, bpc, owner, off_pp, off_pc)
+    return pp_ptr, pp, pc_ptr, pc, nrest
 
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
 def eval_lists(P, ms, idx, lo, hi, node, depth, zeta, quad, pp_ptr, pp, pc_ptr, pc, nthreads,
-               leafmask):  # pragma: no cover
+               leafmask, pm):  # pragma: no cover
     """Accelerations (N, 3) and potentials (N,) from stored lists and current moments,
-    for the particles of the leaves with leafmask set (0 for the others; their lists
-    must be stored)."""
+    for the particles with pm set (by tree slot) in the leaves with leafmask set (0 for
+    the others; the lists of those leaves must be stored)."""
     n = P.shape[1]
     nleaf, first, glev, sh, ngroups, gfirst = _layout(depth)
     acc = np.zeros((n, 3))
@@ -502,7 +561,7 @@ def eval_lists(P, ms, idx, lo, hi, node, depth, zeta, quad, pp_ptr, pp, pc_ptr, 
                 c0 = pc_ptr[q]
                 eval_leaf(lo[A], hi[A], pp[a0:pp_ptr[q + 1]], pp_ptr[q + 1] - a0,
                           pc[c0:pc_ptr[q + 1]], pc_ptr[q + 1] - c0, P, ms, lo, hi, node, zeta, quad,
-                          sx, sy, sz, sm, cb, idx, acc, pot)
+                          sx, sy, sz, sm, cb, idx, acc, pot, pm)
     return acc, pot
 
 
@@ -537,9 +596,10 @@ def _direct_sum(P, ms, i, src, zeta):  # pragma: no cover - compiled
 
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
-def add_direct(P, ms, idx, lo, hi, depth, leafmask, esc, zeta, acc, pot):  # pragma: no cover - compiled
+def add_direct(P, ms, idx, lo, hi, depth, leafmask, esc, zeta, acc, pot, pm):  # pragma: no cover - compiled
     """The particles ``esc`` (tree-order slots, ascending; their masses were 0 in the tree sums)
-    summed directly, in double precision, for the particles of the leaves with leafmask set:
+    summed directly, in double precision, for the particles with pm set in the leaves with
+    leafmask set:
     the others get the escapees' terms added (in esc order); each escapee gets the plain sum
     over all other particles (in slot order) in place of its tree value. acc, pot in original
     order (idx), as :func:`eval_lists` leaves them."""
@@ -555,6 +615,8 @@ def add_direct(P, ms, idx, lo, hi, depth, leafmask, esc, zeta, acc, pot):  # pra
             continue
         A = first + q
         for i in range(lo[A], hi[A]):
+            if not pm[i]:
+                continue
             o = idx[i]
             if is_esc[i]:
                 ax, ay, az, p = _direct_sum(P, ms, i, every, zeta)
