@@ -337,7 +337,8 @@ def small_impact(radius_dx: float = 9.0, rp: float = 1.0, speed: float = 5000.0,
 def held_field_errors(tmp_path, setup, opts, tag):
     """Run lammps-rubble with direct gravity and return, for every held call, the relative error
     of the applied field (:func:`rubble.field_error`: mass-weighted rms of |applied - exact| over
-    that of |exact|) at the positions of that call (exact: a fresh direct sum), and the summary."""
+    the body's surface gravity G M / R^2) at the positions of that call (exact: a fresh direct
+    sum), and the summary."""
     from rubblebridge_lammps import rubble as R
 
     grav = rubblebridge.backend("gravity", "direct", t_ramp=0.0)

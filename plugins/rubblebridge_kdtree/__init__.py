@@ -280,7 +280,7 @@ def make_lists(tree: Tree, leafmask: np.ndarray | None = None,
     gpp, gpc = LIST_GUESS if per_leaf is None else per_leaf
     nl = int(np.count_nonzero(mask))
     cap = [int(1.25 * g * nl / nth) + 4 * int(g) + 64 for g in (gpp, gpc)]
-    *arrays, rest = _interact.make_lists(t.lo, t.hi, t.wk, t.ctr, t.rcell, t.depth, nth, mask, *cap)
+    *arrays, _ = _interact.make_lists(t.lo, t.hi, t.wk, t.ctr, t.rcell, t.depth, nth, mask, *cap)
     return Lists(*arrays)
 
 

@@ -415,7 +415,8 @@ def _walk_all(lo, hi, wk, ctr, rcell, depth, nthreads, mode, pp_ptr, pp, pc_ptr,
 
 @numba.njit(cache=True, error_model="numpy")
 def count_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask):  # pragma: no cover
-    """List lengths (npp, npc) of the leaves with leafmask set (0 elsewhere), (nleaf,) each."""
+    """List lengths (npp, npc) of the leaves with leafmask set (0 elsewhere), (nleaf,) each: the
+    counting walk alone (make_lists stores in one walk; the tests check it against this)."""
     nleaf = 1 << depth
     npp_all = np.zeros(nleaf, dtype=np.int64)
     npc_all = np.zeros(nleaf, dtype=np.int64)
@@ -497,6 +498,7 @@ def make_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask, cap_pp, cap_pc
     of cap_pp, cap_pc entries (a guess of each thread's share); the leaves that did not
     fit are walked again into their place. The lists do not depend on the guess."""
     nleaf = 1 << depth
+    first = nleaf - 1
     bpp = np.empty((nthreads, max(cap_pp, 1)), dtype=np.int32)
     bpc = np.empty((nthreads, max(cap_pc, 1)), dtype=np.int32)
     npp_all = np.zeros(nleaf, dtype=np.int64)
@@ -514,7 +516,7 @@ def make_lists(lo, hi, wk, ctr, rcell, depth, nthreads, leafmask, cap_pp, cap_pc
     for q in range(nleaf):
         pp_ptr[q + 1] = pp_ptr[q] + npp_all[q]
         pc_ptr[q + 1] = pc_ptr[q] + npc_all[q]
-        if leafmask[q] and off_pp[q] < 0 and hi[(1 << depth) - 1 + q] > lo[(1 << depth) - 1 + q]:
+        if leafmask[q] and off_pp[q] < 0 and hi[first + q] > lo[first + q]:   # not stored
             rest[q] = 1
             nrest += 1
     pp = np.empty(pp_ptr[nleaf], dtype=np.int32)
