@@ -164,6 +164,12 @@ class Material:
     strength: ``collins`` (Lundborg intact / Coulomb damaged + Ivanov damage),
     ``elastic`` (linear elastic, shear modulus only), ``linear-plastic``
     (von Mises with ``yield_stress``) or ``hydro`` (no strength).
+    tensile_failure (Collins only; ``rubblebridge.physics.fracture``): ``none`` (the
+    thesis's model as written: tension fails only through Y -> 0 and plastic damage),
+    ``pmin`` (hydro tensile limit: D = 1 once p < -tensile_strength), ``principal``
+    (D = 1 once the largest principal stress exceeds tensile_strength) or ``grady-kipp``
+    (Weibull flaws n(eps) = weibull_k eps^weibull_m per m^3, tensile damage growing as
+    d D^(1/3)/dt = crack_speed c_L / h, tension carried as (1 - D) p).
     """
 
     name: str = "olivine"
@@ -185,9 +191,16 @@ class Material:
     eos: str = "mie-gruneisen"
     strength: str = "collins"
     yield_stress: float = 90e6  # for strength = "linear-plastic"
+    tensile_failure: str = "none"
+    tensile_strength: float = 10e6   # Pa, for pmin / principal
+    weibull_k: float = 4e35          # flaws per m^3 (Benz & Asphaug 1999 basalt: 4e29 cm^-3)
+    weibull_m: float = 9.0           # Weibull exponent (BA99 basalt)
+    crack_speed: float = 0.4         # crack growth speed / longitudinal wave speed
+    flaw_seed: float = 1.0           # integer seed of the per-particle flaws (< 2^53)
 
     EOS_CHOICES = ("mie-gruneisen", "linear")
     STRENGTH_CHOICES = ("collins", "elastic", "linear-plastic", "hydro")
+    TENSILE_CHOICES = ("none", "pmin", "principal", "grady-kipp")
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -211,6 +224,20 @@ class Material:
             raise InputError(f"material.eos = {self.eos!r}: must be one of {list(self.EOS_CHOICES)}")
         if self.strength not in self.STRENGTH_CHOICES:
             raise InputError(f"material.strength = {self.strength!r}: must be one of {list(self.STRENGTH_CHOICES)}")
+        if self.tensile_failure not in self.TENSILE_CHOICES:
+            raise InputError(f"material.tensile_failure = {self.tensile_failure!r}: must be one of "
+                             f"{list(self.TENSILE_CHOICES)}")
+        if self.tensile_failure != "none" and self.strength != "collins":
+            raise InputError(f"material.tensile_failure = {self.tensile_failure!r}: needs strength = 'collins' "
+                             f"(got {self.strength!r})")
+        ranges = {"tensile_strength": (1e3, 1e10), "weibull_k": (1.0, 1e80), "weibull_m": (1.0, 50.0),
+                  "crack_speed": (1e-3, 1.0), "flaw_seed": (0.0, 2.0**53)}
+        for k, (lo, hi) in ranges.items():
+            v = getattr(self, k)
+            if not lo <= v <= hi:
+                raise InputError(f"material.{k} = {v!r}: must be in [{lo:g}, {hi:g}]")
+        if self.flaw_seed != int(self.flaw_seed):
+            raise InputError(f"material.flaw_seed = {self.flaw_seed!r}: must be an integer")
 
     @property
     def bulk_modulus(self) -> float:

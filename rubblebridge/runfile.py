@@ -197,7 +197,7 @@ def _check_edits(edits: Any) -> None:
             raise InputError(f"shape.edits[{i}].type = {show(e['type'])}: must be 'crater_fill' or 'level'")
 
 
-_MATERIAL_STRINGS = ("name", "eos", "strength")
+_MATERIAL_STRINGS = ("name", "eos", "strength", "tensile_failure")
 
 
 def _material(table: Mapping[str, Any] | None) -> Material:

@@ -126,7 +126,9 @@ _EOS = {"mie-gruneisen": "mie-gruneisen", "linear": "linear"}
 def _material_coeff(m: Material) -> str:
     vals = (m.rho0, m.gamma, m.C1, m.S1, m.shear_modulus, m.Y_i0, m.mu_i, m.Y_M, m.Y_d0, m.mu_d, m.Y_d_lim,
             m.eps_fc, m.B, m.p_c, m.eps_ero, m.yield_stress)
-    return f"{_EOS[m.eos]} {m.strength} " + " ".join(repr(float(v)) for v in vals)
+    tens = (m.tensile_strength, m.weibull_k, m.weibull_m, m.crack_speed, m.flaw_seed)
+    return (f"{_EOS[m.eos]} {m.strength} " + " ".join(repr(float(v)) for v in vals)
+            + f" {m.tensile_failure} " + " ".join(repr(float(v)) for v in tens))
 
 
 def make_layout(setup: ImpactSetup, options) -> script.Layout:
@@ -950,7 +952,7 @@ class RubbleRunner:
 
 def pressure(setup: ImpactSetup, rho, e, damage) -> np.ndarray:
     """The solver's pressure (EOS; fully damaged Collins material carries no tension), Pa."""
-    from rubblebridge.physics import eos  # noqa: PLC0415
+    from rubblebridge.physics import eos, fracture  # noqa: PLC0415
 
     mid = np.asarray(setup.body.material_id)
     p = np.empty(len(rho))
@@ -958,8 +960,7 @@ def pressure(setup: ImpactSetup, rho, e, damage) -> np.ndarray:
         ix = np.flatnonzero(mid == k)
         p[ix] = eos.pressure(rho[ix], e[ix], mat)
         if mat.strength == "collins":
-            full = damage[ix] >= 1.0
-            p[ix[full]] = np.maximum(p[ix[full]], 0.0)
+            p[ix] = fracture.tension_factor(p[ix], damage[ix], mat)
     return p
 
 

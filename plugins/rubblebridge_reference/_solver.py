@@ -52,6 +52,7 @@ from rubblebridge.errors import InputError, SolverError
 from rubblebridge.model import ImpactSetup, Snapshot, SolverResult
 from rubblebridge.physics import damage as dmg
 from rubblebridge.physics import eos
+from rubblebridge.physics import fracture as frac
 from rubblebridge.physics import gradient as grad
 from rubblebridge.physics import kernel as kern
 from rubblebridge.physics import strength as stren
@@ -179,6 +180,15 @@ class ReferenceRun:
             if mat.strength != "hydro":
                 self.G[ix] = mat.shear_modulus
         self.strong = self.G > 0
+        # tensile failure (rubblebridge.physics.fracture): per-particle weakest flaws from the
+        # particle id (1-based, as the LAMMPS atom id) and grain volume m / rho0
+        self.n_tot = frac.flaws_total(self.n)
+        self.eps_min = np.full(self.n, np.inf)
+        self.v_grain = np.zeros(self.n)
+        for mat, ix in self.groups:
+            if mat.tensile_failure == "grady-kipp":
+                self.v_grain[ix] = self.m[ix] / mat.rho0
+                self.eps_min[ix] = frac.weakest_flaw_strain(ix + 1, self.v_grain[ix], mat)
         self.has_strength = bool(self.strong.any())
         self.fixed = (np.array(setup.fixed_velocity) if setup.fixed_velocity is not None
                       else np.zeros(self.n, bool))
@@ -212,13 +222,13 @@ class ReferenceRun:
     # ------------------------------------------------------------------ material
 
     def pressure(self, st: State) -> np.ndarray:
-        """EOS pressure (Pa); fully damaged Collins material carries no tension."""
+        """EOS pressure (Pa); fully damaged Collins material carries no tension (with
+        ``grady-kipp`` tension is carried as (1 - D) p)."""
         p = np.empty(self.n)
         for mat, ix in self.groups:
             p[ix] = eos.pressure(st.rho[ix], st.e[ix], mat)
             if mat.strength == "collins":
-                full = st.D[ix] >= 1.0
-                p[ix[full]] = np.maximum(p[ix[full]], 0.0)
+                p[ix] = frac.tension_factor(p[ix], st.D[ix], mat)
         return p
 
     def sound_speed(self, st: State) -> np.ndarray:
@@ -227,9 +237,10 @@ class ReferenceRun:
             c[ix] = eos.longitudinal_sound_speed(st.rho[ix], st.e[ix], mat)
         return c
 
-    def plastic(self, st: State, p: np.ndarray, final: bool) -> None:
+    def plastic(self, st: State, p: np.ndarray, final: bool, dt: float = 0.0) -> None:
         """Radial return of st.S onto the yield surface; when ``final`` also accumulate
-        plastic strain and damage (Ivanov) from the return."""
+        plastic strain and damage (Ivanov) from the return, then the tensile damage of the
+        step (``Material.tensile_failure``, step ``dt``)."""
         for mat, ix in self.groups:
             if mat.strength in ("elastic", "hydro"):
                 continue
@@ -240,6 +251,10 @@ class ReferenceRun:
                 st.eps_p[ix] += deps
                 if mat.strength == "collins":
                     st.D[ix] = dmg.damage_update(st.D[ix], deps, p[ix], mat)
+                    if mat.tensile_failure != "none":
+                        p_eos = eos.pressure(st.rho[ix], st.e[ix], mat)
+                        st.D[ix] = frac.tensile_damage(st.D[ix], p_eos, st.S[ix], dt, self.h[ix], self.eps_min[ix],
+                                                       self.v_grain[ix], self.n_tot, mat)
                     # the damage of this step lowers the yield stress: bring S onto the new
                     # surface (a softening stress drop; it adds no further plastic strain, so
                     # D stays the integral of d eps_p / eps_f of the returns)
@@ -408,7 +423,7 @@ class ReferenceRun:
         rt1 = self.rates(pred, t + dt)
         self.kick(st, rt1, half, book=True)
         st.v[self.fixed] = self.v_fixed
-        self.plastic(st, self.pressure(st), final=True)
+        self.plastic(st, self.pressure(st), final=True, dt=dt)
         st.eps_geo += half * (rt.geo + rt1.geo)
         return rt1
 
@@ -428,7 +443,7 @@ class ReferenceRun:
         self.wrap(st.x)
         self.kick(st, rtm, dt, book=True)
         st.v[self.fixed] = self.v_fixed
-        self.plastic(st, self.pressure(st), final=True)
+        self.plastic(st, self.pressure(st), final=True, dt=dt)
         st.eps_geo += dt * rtm.geo
         self.ensure_neighbours(st, step)
         return self.rates(st, t + dt)

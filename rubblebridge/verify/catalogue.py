@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from .base import register
 from .conservation import ConservationProblem
+from .fracture import GradyKippTensionProblem, PminTensionProblem, PrincipalTensionProblem
 from .gravity import GravityCouplingProblem, LithostaticSphereProblem
 from .porous import ElasticWaveHdxProblem, PorousGradientProblem
 from .shocks import GrueneisenReleaseProblem, PlanarShock1, PlanarShock2, PlanarShock5
@@ -22,7 +23,7 @@ BUILT_IN = (KernelProblem, ElasticWaveProblem, PlanarShock1, PlanarShock2, Plana
             LithostaticSphereProblem, ConservationProblem, GravityCouplingProblem, GrueneisenReleaseProblem,
             PorousGradientProblem, ElasticWaveHdxProblem,
             CollinsIntactProblem, CollinsDamagedProblem, IvanovDamageProblem, DamagedTensionProblem,
-            IntactTensionProblem)
+            IntactTensionProblem, PminTensionProblem, PrincipalTensionProblem, GradyKippTensionProblem)
 
 for _cls in BUILT_IN:
     register(_cls)

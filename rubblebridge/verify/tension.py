@@ -48,7 +48,9 @@ from .setups import COLUMN_WIDTH, H_OVER_DX, centre_plane_momentum, column, make
 def uniaxial_extension_path(mat: Material, eps_dot0: float, t_end: float, n: int = 20000) -> dict[str, np.ndarray]:
     """One material point of ``mat`` (intact, at rest, rho0, e = 0) stretched uniaxially with
     stretch 1 + eps_dot0 t (1/s) to ``t_end`` (s) in ``n`` steps: arrays t (s), eps (log
-    strain), p (Pa), s (signed von Mises stress, Pa), D, eps_p, sigma_xx (tension > 0, Pa)."""
+    strain), p (Pa), s (signed von Mises stress, Pa), D, eps_p, sigma_xx (tension > 0, Pa).
+    The deterministic tensile failure criteria (``pmin``, ``principal``) act after the
+    return, as in the engines; ``grady-kipp`` (per-particle flaws) is not applied here."""
     G, rho0 = mat.shear_modulus, mat.rho0
     t = np.linspace(0.0, t_end, n + 1)
     s = e = d = eps_p = 0.0
@@ -78,6 +80,13 @@ def uniaxial_extension_path(mat: Material, eps_dot0: float, t_end: float, n: int
             s = min(trial, float(stren.collins_yield(p1, d, mat)))
         else:
             s = trial
+        if d < 1.0 and mat.tensile_failure in ("pmin", "principal"):
+            # tensile failure after the return (as the engines): EOS pressure, S = diag(2/3, -1/3, -1/3) s
+            p_eos = float(eos.pressure(rho0 / stretch1, e, mat))
+            s1 = max(-p_eos + 2.0 / 3.0 * s, -p_eos - s / 3.0)
+            if (p_eos < -mat.tensile_strength) if mat.tensile_failure == "pmin" else (s1 > mat.tensile_strength):
+                d = 1.0
+                s = min(s, float(stren.collins_yield(p1, d, mat)))
     return {"t_s": t, **{k: rows[:, i] for i, k in enumerate(("eps", "p_Pa", "s_Pa", "D", "eps_p", "sigma_xx_Pa"))}}
 
 
@@ -92,6 +101,7 @@ class IntactTensionProblem(Problem):
     fail_at = 0.6          # failure at this fraction of t_end
     cfl = 0.3              # MODEL §8 Courant number (the resolution of the failure step)
     grad_norm = 0.0065     # plain kernel-gradient normalisation error at h = 1.3 dx (``kernel``)
+    failure_steps = 1      # Courant steps of uncertainty in the failure time (see ``fracture``)
 
     def material(self) -> Material:
         return OLIVINE
@@ -130,14 +140,14 @@ class IntactTensionProblem(Problem):
         J_end = float(ex["J_Pa_s"][-1])
         k_f = int(np.argmax(ex["D"] >= 1.0))
         sigma_f = float(ex["sigma_xx_Pa"][max(k_f - 1, 0)])
-        tol = sigma_f * self.dt_courant / J_end + self.grad_norm
+        tol = self.failure_steps * sigma_f * self.dt_courant / J_end + self.grad_norm
         self.artifacts = {"kind": "tension_intact", "t_s": ts, "J_Pa_s": J, "J_expected_Pa_s": J_exp,
                           "path": ex}
         dev = np.abs(J - J_exp) / J_end
         k = int(np.argmax(dev))
         note = (f"J_expected {J_end:.4g} Pa s (peak sigma_xx {ex['sigma_xx_Pa'].max():.3g} Pa, failure at strain "
-                f"{ex['eps'][k_f]:.3g}, t = {ex['t_s'][k_f]:.3g} s of {self.t_end:.3g} s); tol = sigma_f dt / J + "
-                f"{self.grad_norm} = {tol:.3g}")
+                f"{ex['eps'][k_f]:.3g}, t = {ex['t_s'][k_f]:.3g} s of {self.t_end:.3g} s); tol = "
+                f"{self.failure_steps} sigma_f dt / J + {self.grad_norm} = {tol:.3g}")
         return [self.record("spall_impulse", float(J[-1]), J_end, tol, note=note),
                 self.record("impulse_path_max_dev", float(dev[k]), 0.0, tol, scale=1.0,
                             note=f"worst at t = {ts[k]:.3g} s: J = {J[k]:.4g} vs {J_exp[k]:.4g} Pa s")]

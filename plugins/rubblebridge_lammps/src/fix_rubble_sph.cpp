@@ -133,6 +133,17 @@ void FixRubbleSPH::plastic(int i, bool final)
   if (m.strength == STR_COLLINS) {
     double d = s[DMG] + deps / failure_strain(p, m);
     s[DMG] = d < 1.0 ? d : 1.0;
+    if (m.tensile != TEN_NONE) {
+      // tensile failure of the step; the flaws are a function of the atom id (rubble_material.h)
+      double eps_min = 0.0, V = 0.0, n_tot = 1.0;
+      if (m.tensile == TEN_GRADY_KIPP) {
+        V = atom->rmass[i] / m.rho0;
+        eps_min = weakest_flaw_strain(static_cast<uint64_t>(atom->tag[i]), V, m);
+        n_tot = flaws_total(static_cast<double>(atom->natoms));
+      }
+      s[DMG] = tensile_damage(s[DMG], eos_pressure(s[RHO], s[E], m), s + S0, update->dt, atom->radius[i],
+                              eps_min, V, n_tot, m);
+    }
     // the damage of this step lowers the yield stress: bring S onto the new surface
     radial_return(s + S0, yield_stress(p, s[DMG], m), m.G);
   }

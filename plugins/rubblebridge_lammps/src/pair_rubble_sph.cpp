@@ -107,8 +107,9 @@ void PairRubbleSPH::settings(int narg, char **arg)
 
 void PairRubbleSPH::coeff(int narg, char **arg)
 {
-  if (narg != 20)
-    error->all(FLERR, "Incorrect args for pair_coeff rubble/sph: I I eos strength + 16 numbers (got {})", narg);
+  if (narg != 26)
+    error->all(FLERR, "Incorrect args for pair_coeff rubble/sph: I I eos strength + 16 numbers + tensile + 5 "
+               "numbers (got {})", narg);
   if (!allocated) allocate();
   int ilo, ihi, jlo, jhi;
   utils::bounds(FLERR, arg[0], 1, atom->ntypes, ilo, ihi, error);
@@ -127,6 +128,18 @@ void PairRubbleSPH::coeff(int narg, char **arg)
   double *v[16] = {&m.rho0, &m.gamma, &m.C1, &m.S1, &m.G, &m.Y_i0, &m.mu_i, &m.Y_M,
                    &m.Y_d0, &m.mu_d, &m.Y_d_lim, &m.eps_fc, &m.B, &m.p_c, &m.eps_ero, &m.yield_stress};
   for (int k = 0; k < 16; k++) *v[k] = utils::numeric(FLERR, arg[4 + k], false, lmp);
+  if (strcmp(arg[20], "none") == 0) m.tensile = TEN_NONE;
+  else if (strcmp(arg[20], "pmin") == 0) m.tensile = TEN_PMIN;
+  else if (strcmp(arg[20], "principal") == 0) m.tensile = TEN_PRINCIPAL;
+  else if (strcmp(arg[20], "grady-kipp") == 0) m.tensile = TEN_GRADY_KIPP;
+  else error->all(FLERR, "pair_coeff rubble/sph: unknown tensile failure {}", arg[20]);
+  double *w[5] = {&m.tensile_strength, &m.weibull_k, &m.weibull_m, &m.crack_speed, &m.flaw_seed};
+  for (int k = 0; k < 5; k++) *w[k] = utils::numeric(FLERR, arg[21 + k], false, lmp);
+  if (m.tensile != TEN_NONE && m.strength != STR_COLLINS)
+    error->all(FLERR, "pair_coeff rubble/sph: tensile failure {} needs strength collins", arg[20]);
+  if (m.tensile != TEN_NONE && (m.tensile_strength <= 0.0 || m.weibull_k <= 0.0 || m.weibull_m <= 0.0 ||
+                                m.crack_speed <= 0.0 || m.flaw_seed < 0.0))
+    error->all(FLERR, "pair_coeff rubble/sph: tensile parameters must be > 0 (flaw seed >= 0)");
   if (m.rho0 <= 0.0 || m.C1 <= 0.0 || m.G <= 0.0)
     error->all(FLERR, "pair_coeff rubble/sph: rho0, C1 and G must be > 0");
   for (int i = ilo; i <= ihi; i++) {

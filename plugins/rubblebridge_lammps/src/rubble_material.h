@@ -10,12 +10,15 @@
 #define RUBBLE_MATERIAL_H
 
 #include <cmath>
+#include <cstdint>
 #include <limits>
 
 namespace RubbleBridge {
 
 enum Eos { EOS_MIE_GRUNEISEN = 0, EOS_LINEAR = 1 };
 enum Strength { STR_COLLINS = 0, STR_ELASTIC = 1, STR_LINEAR_PLASTIC = 2, STR_HYDRO = 3 };
+//! tensile failure of Collins material (rubblebridge.physics.fracture)
+enum Tensile { TEN_NONE = 0, TEN_PMIN = 1, TEN_PRINCIPAL = 2, TEN_GRADY_KIPP = 3 };
 
 //! sound-speed floor as a fraction of C1 (rubblebridge.physics.eos.C_FLOOR)
 constexpr double C_FLOOR = 0.1;
@@ -24,8 +27,10 @@ struct Material {
   double rho0 = 3214.0, gamma = 1.0, C1 = 6220.0, S1 = 0.83, G = 74.6e9;
   double Y_i0 = 90e6, mu_i = 0.8, Y_M = 1500e6, Y_d0 = 1.0e6, mu_d = 0.6, Y_d_lim = 2500e6;
   double eps_fc = 1e-4, B = 1e-11, p_c = 300e6, eps_ero = 0.9, yield_stress = 90e6;
+  double tensile_strength = 10e6, weibull_k = 4e35, weibull_m = 9.0, crack_speed = 0.4, flaw_seed = 1.0;
   int eos = EOS_MIE_GRUNEISEN;
   int strength = STR_COLLINS;
+  int tensile = TEN_NONE;
   bool has_strength() const { return strength != STR_HYDRO; }
   bool plastic() const { return strength == STR_COLLINS || strength == STR_LINEAR_PLASTIC; }
 };
@@ -59,11 +64,14 @@ inline double eos_pressure(double rho, double e, const Material &m)
   return hugoniot_pressure(mu, m) + m.gamma * rho * (e - hugoniot_energy(mu, m));
 }
 
-//! pressure used by the solver: fully damaged Collins material carries no tension
+//! pressure used by the solver: fully damaged Collins material carries no tension; with
+//! grady-kipp tension is carried as (1 - D) p (rubblebridge.physics.fracture.tension_factor)
 inline double pressure(double rho, double e, double D, const Material &m)
 {
   double p = eos_pressure(rho, e, m);
-  if (m.strength == STR_COLLINS && D >= 1.0 && p < 0.0) p = 0.0;
+  if (m.strength != STR_COLLINS || p >= 0.0) return p;
+  if (D >= 1.0) return 0.0;
+  if (m.tensile == TEN_GRADY_KIPP) return (1.0 - (D < 1.0 ? D : 1.0)) * p;
   return p;
 }
 
@@ -134,6 +142,94 @@ inline double failure_strain(double p, const Material &m)
 {
   const double f = m.B * (p - m.p_c);
   return f > m.eps_fc ? f : m.eps_fc;
+}
+
+//! splitmix64 finaliser of z + golden (rubblebridge.physics.fracture.splitmix64)
+inline uint64_t splitmix64(uint64_t z)
+{
+  z += 0x9E3779B97F4A7C15ULL;
+  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+  z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+  return z ^ (z >> 31);
+}
+
+//! uniform number in (0, 1) of a particle id (1-based) and seed
+inline double flaw_uniform(uint64_t id, double seed)
+{
+  const uint64_t z = splitmix64(id ^ splitmix64(static_cast<uint64_t>(seed)));
+  return (static_cast<double>(z >> 11) + 0.5) * (1.0 / 9007199254740992.0);
+}
+
+//! Young's modulus 9 K G / (3 K + G), K = rho0 C1^2
+inline double young_modulus(const Material &m)
+{
+  const double K = m.rho0 * m.C1 * m.C1;
+  return 9.0 * K * m.G / (3.0 * K + m.G);
+}
+
+//! weakest flaw strain (-ln u / (k V))^(1/m) of particle id with grain volume V (m^3)
+inline double weakest_flaw_strain(uint64_t id, double V, const Material &m)
+{
+  return std::pow(-std::log(flaw_uniform(id, m.flaw_seed)) / (m.weibull_k * V), 1.0 / m.weibull_m);
+}
+
+//! flaws per particle max(1, ln N)
+inline double flaws_total(double n)
+{
+  const double l = std::log(n > 1.0 ? n : 1.0);
+  return l > 1.0 ? l : 1.0;
+}
+
+//! active flaws at strain eps: 0 below eps_min, else min(n_tot, 1 + k V (eps^m - eps_min^m))
+inline double active_flaws(double eps, double eps_min, double V, double n_tot, const Material &m)
+{
+  if (!(eps >= eps_min)) return 0.0;
+  const double g = 1.0 + m.weibull_k * V * (std::pow(eps > 0.0 ? eps : 0.0, m.weibull_m) - std::pow(eps_min, m.weibull_m));
+  return n_tot < g ? n_tot : g;
+}
+
+//! largest eigenvalue of S - p I (S symmetric in 6-storage; trigonometric closed form)
+inline double max_principal(const double *s, double p)
+{
+  const double a00 = s[0], a11 = s[1], a22 = s[2], a01 = s[3], a02 = s[4], a12 = s[5];
+  const double q = (a00 + a11 + a22) / 3.0;
+  const double p1 = a01 * a01 + a02 * a02 + a12 * a12;
+  const double b00 = a00 - q, b11 = a11 - q, b22 = a22 - q;
+  const double p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1;
+  const double pp = std::sqrt(p2 / 6.0);
+  if (!(pp > 0.0)) return q - p;
+  const double inv = 1.0 / pp;
+  const double c00 = b00 * inv, c11 = b11 * inv, c22 = b22 * inv, c01 = a01 * inv, c02 = a02 * inv, c12 = a12 * inv;
+  const double det = c00 * (c11 * c22 - c12 * c12) - c01 * (c01 * c22 - c12 * c02) + c02 * (c01 * c12 - c11 * c02);
+  double r = 0.5 * det;
+  r = r < -1.0 ? -1.0 : (r > 1.0 ? 1.0 : r);
+  const double phi = std::acos(r) / 3.0;
+  return q + 2.0 * pp * std::cos(phi) - p;
+}
+
+//! longitudinal wave speed of the reference state sqrt((K + 4 G / 3) / rho0)
+inline double reference_longitudinal_speed(const Material &m)
+{
+  return std::sqrt((m.rho0 * m.C1 * m.C1 + 4.0 * m.G / 3.0) / m.rho0);
+}
+
+/*! damage after one step's tensile failure (rubblebridge.physics.fracture.tensile_damage):
+ *  p_eos the undamaged EOS pressure, s the deviatoric stress (6-storage), dt the step, h the
+ *  smoothing length, eps_min / V / n_tot the particle's flaws (grady-kipp) */
+inline double tensile_damage(double d, double p_eos, const double *s, double dt, double h, double eps_min,
+                             double V, double n_tot, const Material &m)
+{
+  if (m.tensile == TEN_NONE) return d;
+  if (m.tensile == TEN_PMIN) return p_eos < -m.tensile_strength ? 1.0 : d;
+  const double s1 = max_principal(s, p_eos);
+  if (m.tensile == TEN_PRINCIPAL) return s1 > m.tensile_strength ? 1.0 : d;
+  const double eps = s1 / young_modulus(m);
+  const double cap = active_flaws(eps, eps_min, V, n_tot, m) / n_tot;
+  if (!(cap > d)) return d;
+  const double grow = m.crack_speed * reference_longitudinal_speed(m) * dt / h;
+  const double c = std::cbrt(d) + grow;
+  const double grown = c * c * c;
+  return cap < grown ? cap : grown;
 }
 
 //! S:S of a symmetric tensor in 6-storage
