@@ -26,7 +26,7 @@ def _table(cls) -> list[str]:
 
 
 def reference() -> str:
-    from .model import Material
+    from .model import MATERIALS
     from .plugins import get_registry
 
     out = ["Top level: `seed` (integer >= 0, default 0), `name` (default: the file's stem), `description`.", ""]
@@ -52,9 +52,15 @@ def reference() -> str:
             doc = (info.cls.__doc__ or "").strip().split("\n")[0]
             out += [f"#### `backend = \"{info.name}\"`", "", doc, "", *_table(info.cls.Options), ""]
     out += ["### `[material]`", "",
-            "`name` picks a shipped material (`olivine`, MODEL.md §7); any field below overrides it (SI units).", "",
-            "| key | default |", "|---|---|"]
-    out += [f"| `{k}` | `{v!r}` |" for k, v in Material().to_dict().items() if k != "name"]
+            "`name` picks a shipped material: `olivine` (the default: MODEL.md §7's olivine table with "
+            "Grady-Kipp flaw damage, `tensile_failure = \"grady-kipp\"`, Benz & Asphaug 1999 basalt Weibull "
+            "parameters) or `olivine-thesis` (the thesis's model as written, `tensile_failure = \"none\"`); "
+            "any field below overrides it (SI units). `tensile_failure`: `none`, `pmin` (D = 1 once "
+            "p < -tensile_strength), `principal` (D = 1 once the largest principal stress exceeds "
+            "tensile_strength), `grady-kipp` (`weibull_k` flaws per m^3, `weibull_m`, crack growth "
+            "`crack_speed` c_L, seeds `flaw_seed`); see `rubblebridge.physics.fracture`.", "",
+            "| key | default (`olivine`) |", "|---|---|"]
+    out += [f"| `{k}` | `{v!r}` |" for k, v in MATERIALS["olivine"].to_dict().items() if k != "name"]
     out += ["", "### `[output]`", "", *_table(runfile.OutputOptions), ""]
     return "\n".join(out)
 

@@ -276,9 +276,16 @@ class Material:
         return dataclasses.asdict(self)
 
 
-#: the olivine proxy of MODEL.md §7 (Table 2.2 of the thesis)
+#: the olivine proxy of MODEL.md §7 (Table 2.2 of the thesis) as written: the equations the
+#: verification problems check (no tensile failure criterion beyond Y -> 0 and Ivanov damage)
 OLIVINE = Material()
-MATERIALS: dict[str, Material] = {"olivine": OLIVINE}
+#: the shipped default ``olivine``: the same table with Grady-Kipp flaw damage (Benz & Asphaug
+#: 1999 basalt Weibull k = 4e35 m^-3, m = 9; MODEL.md §7a), the variant the reproduction study
+#: chose (README "Material: which variant and why")
+OLIVINE_DEFAULT = dataclasses.replace(OLIVINE, tensile_failure="grady-kipp")
+#: the thesis's model as written, by name
+OLIVINE_THESIS = dataclasses.replace(OLIVINE, name="olivine-thesis")
+MATERIALS: dict[str, Material] = {"olivine": OLIVINE_DEFAULT, "olivine-thesis": OLIVINE_THESIS}
 
 
 # --------------------------------------------------------------------------- body

@@ -236,13 +236,25 @@ def test_kernel_values_and_gradient():
 
 
 def test_shipped_olivine_toml_is_the_model_table():
-    m = shipped_olivine()
-    for k, v in OLIVINE.to_dict().items():
-        if isinstance(v, float):
-            assert getattr(m, k) == pytest.approx(v, rel=1e-12), k
-        else:
-            assert getattr(m, k) == v, k
-    assert m.shear_modulus == pytest.approx(0.6 * m.rho0 * m.C1**2, rel=2e-3)
+    """The data file holds the shipped default (the table + Grady-Kipp flaws) and the thesis's
+    model as written, equal to the constants of rubblebridge.model."""
+    from rubblebridge.model import MATERIALS, OLIVINE_DEFAULT, OLIVINE_THESIS
+    from rubblebridge.physics.materials import DATA
+
+    mats = load_materials(DATA / "olivine.toml")
+    assert shipped_olivine() == mats["olivine"]
+    for name, ref in (("olivine", OLIVINE_DEFAULT), ("olivine-thesis", OLIVINE_THESIS)):
+        m = mats[name]
+        assert MATERIALS[name] == ref
+        for k, v in ref.to_dict().items():
+            if isinstance(v, float):
+                assert getattr(m, k) == pytest.approx(v, rel=1e-12), (name, k)
+            else:
+                assert getattr(m, k) == v, (name, k)
+        assert m.shear_modulus == pytest.approx(0.6 * m.rho0 * m.C1**2, rel=2e-3)
+    assert mats["olivine"].tensile_failure == "grady-kipp" and mats["olivine-thesis"].tensile_failure == "none"
+    # the thesis's model is the table of MODEL.md §7 (the dataclass defaults) but for its name
+    assert dataclasses.replace(OLIVINE_THESIS, name=OLIVINE.name) == OLIVINE
 
 
 def test_material_tables_override_and_refuse_bad_keys():

@@ -14,7 +14,7 @@ from rubblebridge.verify.base import all_passed, counts
 
 FAST = ["kernel", "gravity_coupling", "conservation", "lithostatic_sphere", "grueneisen_release",
         "collins_intact_uniaxial", "collins_damaged_uniaxial", "ivanov_damage_uniaxial",
-        "tension_damaged_no_tension"]
+        "tension_damaged_no_tension", "tension_pmin_spall", "tension_principal_spall", "tension_grady_kipp"]
 SLOW = ["elastic_wave", "elastic_wave_h_dx", "planar_shock_1kms", "planar_shock_2kms", "planar_shock_5kms",
         "tension_intact_spall"]
 #: problems whose reference pass waits for the reference solver's corrected gradient (MODEL §8)
@@ -25,7 +25,11 @@ MAX_TOL = {"kernel": 1e-3, "elastic_wave": 0.02, "elastic_wave_h_dx": 0.03, "sho
            "gravity_coupling": 1e-9, "grueneisen_release": 0.02, "collins_intact_uniaxial": 0.05,
            "collins_damaged_uniaxial": 0.05, "ivanov_damage_uniaxial": 0.02,
            "tension_damaged_no_tension": 0.05, "porous_gradient_identity": 0.02,
-           "tension_intact_spall": 0.05}
+           "tension_intact_spall": 0.05,
+           # sudden failure: two Courant steps of failure time (rubblebridge.verify.fracture)
+           "tension_pmin_spall": 0.10, "tension_principal_spall": 0.10,
+           # growth rate to round-off (1e-6); first activation to half a snapshot interval + a step
+           "tension_grady_kipp": 0.03}
 
 
 def reference_has_corrected_gradient() -> bool:
