@@ -262,12 +262,26 @@ class SolverOptions(Options):
     cfl: float = opt(0.3, gt=0.0, le=1.0, doc="Courant number C_cfl in dt = C h / (c + |v|)")
     max_steps: int = opt(1_000_000, ge=1, doc="hard limit on time steps")
     stop_when_converged: bool = opt(False, doc="stop before t_end once the outcome has converged: damaged mass, "
-                                               "largest remnant and fragment set unchanged over converge_window "
+                                               "largest remnant and fragment set unchanged, damage field frozen "
+                                               "and largest remnant rigid over the window "
                                                "(rubblebridge.analysis.converge)")
-    converge_window: float = opt(1.0, gt=0.0, le=1000.0, doc="convergence window in sound-crossing times "
-                                                              "R_equiv / C1 of the target")
+    converge_window: float = opt(1.0, gt=0.0, le=1000.0, doc="shortest convergence window in sound-crossing "
+                                                              "times R_equiv / C1 of the target")
     converge_tol: float = opt(0.01, gt=0.0, lt=1.0, doc="largest change of the damaged mass fraction (absolute) "
                                                         "and of M_lr (relative) over the window")
+    converge_window_fraction: float = opt(0.25, ge=0.0, lt=1.0,
+                                          doc="the window is at least this fraction of the elapsed time "
+                                              "(0: converge_window alone; measured: t/8 misses creeping damage)")
+    converge_damage_step: float = opt(1e-3, gt=0.0, le=1.0, doc="growth of D over the window that counts "
+                                                                  "a particle as still being damaged")
+    converge_damage_tol: float = opt(1e-3, ge=0.0, lt=1.0,
+                                     doc="largest target mass fraction still being damaged over the window "
+                                         "(0: no damage-field criterion)")
+    converge_horizon: float = opt(5.0, ge=1.0, le=1000.0,
+                                  doc="rigid-remnant criterion: the largest remnant's internal speed (beyond "
+                                      "its rigid-body motion; the speed exceeded by converge_tol of its mass) "
+                                      "must not open the link slack (link factor - 1) dx before horizon x t "
+                                      "(1: off)")
 
 
 class SolverBackend(Backend):

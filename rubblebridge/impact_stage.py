@@ -67,7 +67,7 @@ def run_impact_stage(run: "Run", resume: bool, rank: int = 0) -> tuple[ImpactSet
         should_stop = None
         if monitor is not None:
             if last is not None and rank == 0:   # the history of the interrupted part (solvers
-                monitor.history.clear()           # ask after each snapshot but the initial one)
+                monitor.reset()                   # ask after each snapshot but the initial one)
                 for k in range(1, run.archive.n_snapshots()):
                     monitor(run.archive.snapshot(k))
             should_stop = monitor if rank == 0 else (lambda snap: None)
@@ -95,10 +95,20 @@ def run_impact_stage(run: "Run", resume: bool, rank: int = 0) -> tuple[ImpactSet
     return setup, summary
 
 
-def convergence_monitor(setup: ImpactSetup, options: SolverOptions) -> "ConvergenceMonitor | None":
-    """The host's convergence check for ``solver.stop_when_converged`` (else None)."""
+def convergence_monitor(setup: ImpactSetup, options: SolverOptions,
+                        link_length_factor: float | None = None) -> "ConvergenceMonitor | None":
+    """The host's convergence check for ``solver.stop_when_converged`` (else None); fragments
+    linked with ``link_length_factor`` (None: the default 1.2; the stage uses the default, since
+    the impact stage's hash does not cover the [analysis] table)."""
     if not options.stop_when_converged:
         return None
     from .analysis.converge import ConvergenceMonitor
+    from .analysis.fragments import DEFAULT_LINK_FACTOR
 
-    return ConvergenceMonitor.for_setup(setup, options.converge_window, options.converge_tol)
+    f = DEFAULT_LINK_FACTOR if link_length_factor is None else float(link_length_factor)
+    return ConvergenceMonitor.for_setup(
+        setup, options.converge_window, options.converge_tol, f,
+        damage_step=options.converge_damage_step,
+        damage_tol=options.converge_damage_tol if options.converge_damage_tol > 0 else None,
+        window_fraction=options.converge_window_fraction,
+        horizon=options.converge_horizon if options.converge_horizon > 1 else None)
