@@ -3,24 +3,12 @@ mutated copies of the shipped run files through ``validate`` (in-process), 3 of 
 also through the CLI subprocess. Properties: no traceback, never exit 1, every refusal
 one line naming its key in <= 300 characters; invalid-by-construction files refused."""
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
+from benchmark_module import load_benchmark
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _fuzzer():
-    spec = importlib.util.spec_from_file_location("fuzz_runfile", ROOT / "benchmarks" / "fuzz_runfile.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["fuzz_runfile"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-F = _fuzzer()
+F = load_benchmark("fuzz_runfile")
 
 
 def test_fuzz_subset(tmp_path):

@@ -3,26 +3,14 @@ and the whole script on a tiny geometry (slow): report files, every member in th
 as a hand interpolation of the CSV gives it, a rerun that skips every member."""
 
 import csv
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 
 import pytest
+from benchmark_module import load_benchmark
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def _module():
-    spec = importlib.util.spec_from_file_location("thesis_reproduction", ROOT / "benchmarks" / "thesis_reproduction.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["thesis_reproduction"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-T = _module()
+T = load_benchmark("thesis_reproduction")
 
 
 def _row(variant, set_name, member, speed, q, m, study="series", case="", status="ran", **kw):
