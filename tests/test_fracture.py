@@ -144,3 +144,18 @@ def test_tensile_verification_passes_and_fails_when_broken(tmp_path, engine, cls
     assert all(r.passed for r in good.values()), good
     bad = {r.quantity: r for r in cls(modify=broken).run(engine, tmp_path / "bad")}
     assert not bad[failing].passed, bad[failing]
+
+
+def test_other_lammps_engines_say_they_do_not_model_tensile_failure():
+    """MACHDYN and PERI have no Grady-Kipp: their mapping notes say so (logged at run start);
+    the model as written gets no such note."""
+    import rubblebridge.plugins
+    from rubblebridge.model import MATERIALS
+    from rubblebridge_lammps import materials as M
+
+    reg = rubblebridge.plugins.get_registry()
+    o_ul = reg.get("solver", "lammps-smd").Options()
+    o_pe = reg.get("solver", "lammps-peri").Options()
+    for mat, expect in ((MATERIALS["olivine"], True), (MATERIALS["olivine-thesis"], False)):
+        for mapped in (M.ulsph(mat, o_ul), M.tlsph(mat, o_ul), M.peri(mat, o_pe, 1.0, "cubic")):
+            assert any("tensile_failure = grady-kipp not modelled" in n for n in mapped.notes) == expect

@@ -80,7 +80,7 @@ def ulsph(m: Material, o) -> Mapped:
                      f"min(1, eps_p / eps_f), eps_f = {failure_strain(m, o.failure_plastic_strain):.3g}")
     notes.append(f"{m.name}: erosion at eps_ero = {m.eps_ero} not modelled")
     coeff = (f"*COMMON {m.rho0!r} {c0!r} {o.q1!r} {o.heat_capacity!r} {o.hourglass!r} {eos}{strength} *END")
-    return Mapped(coeff, tuple(notes))
+    return Mapped(coeff, tuple(notes) + tensile_note(m))
 
 
 def tlsph(m: Material, o) -> Mapped:
@@ -120,7 +120,7 @@ def tlsph(m: Material, o) -> Mapped:
     notes.append(f"{m.name}: erosion at eps_ero = {m.eps_ero} -> TLSPH deletes particles with det F outside [0.2, 2]")
     coeff = (f"*COMMON {m.rho0!r} {E!r} {nu!r} {o.q1!r} {o.q2!r} {o.hourglass!r} {o.heat_capacity!r} "
              f"{eos}{strength}{failure} *END")
-    return Mapped(coeff, tuple(notes))
+    return Mapped(coeff, tuple(notes) + tensile_note(m))
 
 
 #: PMB micromodulus calibrations (``LammpsPeriOptions.micromodulus``)
@@ -277,7 +277,15 @@ def peri(m: Material, o, dx: float, lattice: str | None = None, volume: float | 
         coeff = f"{c!r} {delta!r} {s0!r} {o.alpha!r}"
     else:
         coeff = f"{K!r} {G!r} {delta!r} {s0!r} {o.alpha!r}"
-    return Mapped(coeff, tuple(notes))
+    return Mapped(coeff, tuple(notes) + tensile_note(m))
+
+
+def tensile_note(m: Material) -> tuple[str, ...]:
+    """The note of a tensile failure criterion these engines do not model (lammps-rubble does)."""
+    if m.tensile_failure == "none":
+        return ()
+    return (f"{m.name}: tensile_failure = {m.tensile_failure} not modelled (lammps-rubble and reference "
+            "model it; material.name = 'olivine-thesis' is the model without it)",)
 
 
 def check_material(m: Material) -> None:
