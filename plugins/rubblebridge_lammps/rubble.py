@@ -951,7 +951,8 @@ class RubbleRunner:
 
 
 def pressure(setup: ImpactSetup, rho, e, damage) -> np.ndarray:
-    """The solver's pressure (EOS; fully damaged Collins material carries no tension), Pa."""
+    """The solver's pressure (EOS; fully damaged Collins material carries no tension, Grady-Kipp
+    material carries (1 - D) of it: ``rubblebridge.physics.fracture.tension_factor``), Pa."""
     from rubblebridge.physics import eos, fracture  # noqa: PLC0415
 
     mid = np.asarray(setup.body.material_id)
