@@ -121,6 +121,24 @@ def test_variant_and_geometry_helpers():
     assert q * 1e4 == pytest.approx(2.2e6, rel=1e-12) and 500 < v < 600
 
 
+def test_similarity_scales_the_flaw_density_of_grady_kipp_variants_only():
+    """--physical-radius: weibull_k x (R_phys / R)^3 for a Grady-Kipp material (the default),
+    nothing for the model as written; recorded in meta; without the option nothing changes."""
+    from rubblebridge import runfile
+    from rubblebridge.runfile import read_toml
+
+    _, base = read_toml(T.DEFAULT_BASE)
+    base_dir = T.DEFAULT_BASE.parent
+    meta = {"radius_m": 30.0}
+    k0 = runfile.parse(base, base_dir=base_dir).material.weibull_k
+    gk = T.similarity_flaws(base, base_dir, meta, "default", 164.0)
+    assert runfile.parse(gk, base_dir=base_dir).material.weibull_k == pytest.approx(k0 * (164.0 / 30.0) ** 3, rel=1e-12)
+    assert meta["similarity"]["default"]["k_factor"] == pytest.approx(163.4, rel=1e-3)
+    thesis = T.apply_overrides(base, {"material.name": "olivine-thesis"})
+    assert T.similarity_flaws(thesis, base_dir, meta, "thesis", 164.0) == thesis and "thesis" not in meta["similarity"]
+    assert T.similarity_flaws(base, base_dir, {"radius_m": 30.0}, "default", None) == base
+
+
 @pytest.mark.slow
 def test_tiny_study_end_to_end(tmp_path, capsys):
     """R 7 m, dx 1 m (the smallest sphere with 3 dx <= r_min < r_max <= R/2), 2 m projectile at 300 and
