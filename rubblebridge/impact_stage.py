@@ -95,19 +95,17 @@ def run_impact_stage(run: "Run", resume: bool, rank: int = 0) -> tuple[ImpactSet
     return setup, summary
 
 
-def convergence_monitor(setup: ImpactSetup, options: SolverOptions,
-                        link_length_factor: float | None = None) -> "ConvergenceMonitor | None":
+def convergence_monitor(setup: ImpactSetup, options: SolverOptions) -> "ConvergenceMonitor | None":
     """The host's convergence check for ``solver.stop_when_converged`` (else None); fragments
-    linked with ``link_length_factor`` (None: the default 1.2; the stage uses the default, since
-    the impact stage's hash does not cover the [analysis] table)."""
+    linked with the default link length (1.2 dx: the impact stage's hash does not cover the
+    [analysis] table)."""
     if not options.stop_when_converged:
         return None
     from .analysis.converge import ConvergenceMonitor
     from .analysis.fragments import DEFAULT_LINK_FACTOR
 
-    f = DEFAULT_LINK_FACTOR if link_length_factor is None else float(link_length_factor)
     return ConvergenceMonitor.for_setup(
-        setup, options.converge_window, options.converge_tol, f,
+        setup, options.converge_window, options.converge_tol, DEFAULT_LINK_FACTOR,
         damage_step=options.converge_damage_step,
         damage_tol=options.converge_damage_tol if options.converge_damage_tol > 0 else None,
         window_fraction=options.converge_window_fraction,

@@ -138,7 +138,7 @@ class Material:
 OLIVINE = Material()
 #: the shipped default ``olivine``: the same table with Grady-Kipp flaw damage (Benz & Asphaug
 #: 1999 basalt Weibull k = 4e35 m^-3, m = 9; MODEL.md §7a), the variant the reproduction study
-#: chose (README "Material: which variant and why")
+#: chose (README "Material: the published outcomes")
 OLIVINE_DEFAULT = dataclasses.replace(OLIVINE, tensile_failure="grady-kipp")
 #: the thesis's model as written, by name
 OLIVINE_THESIS = dataclasses.replace(OLIVINE, name="olivine-thesis")

@@ -70,13 +70,15 @@ target: any growth blocks, a window without growth says little; measured: 264 pa
 the shipped ``olivine`` (15 m, seed 1 as above): the old rule stopped at 0.065 s (M_lr 0.270,
 0.142 at 5 x); this one had not stopped by 1.4 s although M_lr (0.0928) had not moved since
 0.6 s: 1.0-1.4e-3 of the target's mass, in the remnant and the fragments, keeps growing in D by
-> 1e-3 per window (``converge_damage_tol`` 3e-3 stops it at 0.95 s). Such runs end at t_end.
+> 1e-3 per window (``converge_damage_tol`` 3e-3 stops it at 0.95 s). That was measured when the
+damage criterion counted the whole target; it now counts the largest remnant only (criterion 2),
+and still blocks on the quickstart to 0.75 s (remnant growth 2.0e-3 there). Such runs end at t_end.
 
 Fragments are linked as in the analysis (``link_length_factor`` lattice spacings of the
 initial body); damaged = D >= 1 or eroded. Every solver backend calls
 :attr:`StageContext.should_stop` after each snapshot (rank 0 decides under MPI). The monitor
-keeps the target's damage field of the snapshots inside the current window (4 bytes per target
-particle and snapshot).
+keeps the target's damage field and largest-remnant membership of the snapshots inside the
+current window (5 bytes per target particle and snapshot).
 """
 
 from __future__ import annotations
@@ -192,7 +194,7 @@ class ConvergenceMonitor:
         of the largest remnant m/s) of a snapshot."""
         return self._measure(snap)[0]
 
-    def _measure(self, snap: Snapshot) -> tuple[tuple[float, float, int, float], np.ndarray]:
+    def _measure(self, snap: Snapshot) -> tuple[tuple[float, float, int, float], tuple[np.ndarray, np.ndarray]]:
         d_field = np.asarray(snap.damage, float)
         dead = d_field >= 1.0
         if snap.eroded is not None:

@@ -111,7 +111,7 @@ def tension_factor(p: np.ndarray, damage: np.ndarray, mat: Material) -> np.ndarr
     p = np.asarray(p, float)
     d = np.asarray(damage, float)
     if mat.tensile_failure == "grady-kipp":
-        return np.where(p < 0.0, np.where(d >= 1.0, 0.0, (1.0 - np.minimum(d, 1.0)) * p), p)
+        return np.where(p < 0.0, np.where(d >= 1.0, 0.0, (1.0 - d) * p), p)
     return np.where((d >= 1.0) & (p < 0.0), 0.0, p)
 
 

@@ -71,7 +71,7 @@ inline double pressure(double rho, double e, double D, const Material &m)
   double p = eos_pressure(rho, e, m);
   if (m.strength != STR_COLLINS || p >= 0.0) return p;
   if (D >= 1.0) return 0.0;
-  if (m.tensile == TEN_GRADY_KIPP) return (1.0 - (D < 1.0 ? D : 1.0)) * p;
+  if (m.tensile == TEN_GRADY_KIPP) return (1.0 - D) * p;
   return p;
 }
 
