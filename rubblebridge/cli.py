@@ -223,9 +223,22 @@ def build_parser(registry=None) -> argparse.ArgumentParser:
         sp = sub.add_parser(name, help=help_)
         sp.set_defaults(func=_external(module, conf, main, sp))
     from .errors import PluginError
+    from .exports.cli import FORMATS
     from .plugins import get_registry
 
     registry = registry if registry is not None else get_registry()
+    e = sub.add_parser("export", help="export a run or its body in another program's format: "
+                       + ", ".join([*FORMATS, *registry.exports]))
+    esub = e.add_subparsers(dest="format", metavar="FORMAT", parser_class=_Parser)
+    esub.required = True
+    for name, (conf, main, help_) in FORMATS.items():
+        sp = esub.add_parser(name, help=help_, description=help_)
+        conf(sp)
+        sp.set_defaults(func=main)
+    for cmd in registry.exports.values():
+        if cmd.name in esub.choices:
+            raise PluginError(f"plugin {cmd.plugin}: export format {cmd.name!r} is a rubblebridge format already")
+        _add_plugin_command(esub, cmd)
     for cmd in registry.commands.values():
         if cmd.name in sub.choices:
             raise PluginError(f"plugin {cmd.plugin}: command {cmd.name!r} is a rubblebridge command already; "

@@ -1,6 +1,6 @@
 """Generate the run-file reference from the options dataclasses (single source of truth).
 
-``python -m rubblebridge.docs`` prints Markdown; ``--update README.md`` rewrites
+``python -m rubblebridge.docs`` prints Markdown; ``--update docs/runfile.md`` rewrites
 the block between the ``<!-- runfile-reference -->`` markers.
 """
 
@@ -34,9 +34,9 @@ def reference() -> str:
         try:
             cls = runfile._load_options_class(section)
         except Exception as e:  # pragma: no cover
-            out += [f"### `[{section}]`", "", f"(unavailable: {e})", ""]
+            out += [f"## `[{section}]`", "", f"(unavailable: {e})", ""]
             continue
-        out += [f"### `[{section}]`", "", (cls.__doc__ or "").strip().split("\n")[0], "", *_table(cls), ""]
+        out += [f"## `[{section}]`", "", (cls.__doc__ or "").strip().split("\n")[0], "", *_table(cls), ""]
     reg = get_registry()
     for section, role in runfile.BACKEND_SECTIONS.items():
         extra = ' (`backend = "none"`: no self-gravity)' if section == "gravity" else ""
@@ -47,11 +47,11 @@ def reference() -> str:
             dflt = "by default `backend = " + '`, else `'.join(f'"{d}"' for d in default) + "` (the first available)"
         else:
             dflt = "no default (name one)"
-        out += [f"### `[{section}]` — {role} backends, {dflt}{extra}", ""]
+        out += [f"## `[{section}]` — {role} backends, {dflt}{extra}", ""]
         for info in reg.infos(role):
             doc = (info.cls.__doc__ or "").strip().split("\n")[0]
-            out += [f"#### `backend = \"{info.name}\"`", "", doc, "", *_table(info.cls.Options), ""]
-    out += ["### `[material]`", "",
+            out += [f"### `backend = \"{info.name}\"`", "", doc, "", *_table(info.cls.Options), ""]
+    out += ["## `[material]`", "",
             "`name` picks a shipped material: `olivine` (the default: MODEL.md §7's olivine table with "
             "Grady-Kipp flaw damage, `tensile_failure = \"grady-kipp\"`, Benz & Asphaug 1999 basalt Weibull "
             "parameters) or `olivine-thesis` (the thesis's model as written, `tensile_failure = \"none\"`); "
@@ -61,13 +61,13 @@ def reference() -> str:
             "`crack_speed` c_L, seeds `flaw_seed`); see `rubblebridge.physics.fracture`.", "",
             "| key | default (`olivine`) |", "|---|---|"]
     out += [f"| `{k}` | `{v!r}` |" for k, v in MATERIALS["olivine"].to_dict().items() if k != "name"]
-    out += ["", "### `[output]`", "", *_table(runfile.OutputOptions), ""]
+    out += ["", "## `[output]`", "", *_table(runfile.OutputOptions), ""]
     return "\n".join(out)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m rubblebridge.docs")
-    ap.add_argument("--update", metavar="README", help="rewrite the reference block in this file")
+    ap.add_argument("--update", metavar="FILE", help="rewrite the reference block in this file")
     args = ap.parse_args(argv)
     text = reference()
     if not args.update:

@@ -147,16 +147,30 @@ class CommandRegister:
 
     def __init__(self) -> None:
         self._commands: dict[str, Command] = {}
+        self._exports: dict[str, Command] = {}
         self._plugin = "?"
 
-    def add(self, name: str, configure: Callable[[Any], None], main: Callable[[Any], int], help: str = "") -> None:
-        """Add ``rubblebridge <name>``; a name taken by another plugin is a PluginError naming both."""
+    def add_export(self, fmt: str, configure: Callable[[Any], None], main: Callable[[Any], int],
+                   help: str = "") -> None:
+        """Add ``rubblebridge export <fmt> ...`` (the host owns ``export``; its own formats are
+        xdmf, swift and miluphcuda); a format taken by another plugin is a PluginError naming both."""
+        self._check("export format", fmt, configure, main)
+        if fmt in self._exports and self._exports[fmt].plugin != self._plugin:
+            raise PluginError(f"export format {fmt!r} registered twice (by {self._exports[fmt].plugin} and "
+                              f"{self._plugin}); uninstall one of them")
+        self._exports[fmt] = Command(fmt, configure, main, str(help or ""), self._plugin)
+
+    def _check(self, what_name: str, name: str, configure: Any, main: Any) -> None:
         if not isinstance(name, str) or not _COMMAND_NAME.fullmatch(name):
-            raise PluginError(f"plugin {self._plugin}: command name {name!r}: must be 1-40 lower-case letters, "
+            raise PluginError(f"plugin {self._plugin}: {what_name} name {name!r}: must be 1-40 lower-case letters, "
                               "digits, '-' or '_', starting with a letter")
         for what, fn in (("configure", configure), ("main", main)):
             if not callable(fn):
-                raise PluginError(f"plugin {self._plugin}: command {name!r}: {what} = {fn!r} is not callable")
+                raise PluginError(f"plugin {self._plugin}: {what_name} {name!r}: {what} = {fn!r} is not callable")
+
+    def add(self, name: str, configure: Callable[[Any], None], main: Callable[[Any], int], help: str = "") -> None:
+        """Add ``rubblebridge <name>``; a name taken by another plugin is a PluginError naming both."""
+        self._check("command", name, configure, main)
         if name in self._commands and self._commands[name].plugin != self._plugin:
             raise PluginError(f"command {name!r} registered twice (by {self._commands[name].plugin} and "
                               f"{self._plugin}); uninstall one of them")
@@ -167,10 +181,12 @@ class Registry:
     """Backends by role and name, with availability."""
 
     def __init__(self, pm: pluggy.PluginManager, entries: dict, broken: dict[str, str],
-                 commands: dict[str, "Command"] | None = None):
+                 commands: dict[str, "Command"] | None = None, exports: dict[str, "Command"] | None = None):
         self.pm = pm
         #: CLI subcommands added by plugins, by name, in registration order
         self.commands: dict[str, Command] = dict(commands or {})
+        #: ``rubblebridge export`` formats added by plugins, by name
+        self.exports: dict[str, Command] = dict(exports or {})
         self._infos: dict[tuple[str, str], BackendInfo] = {}
         for (role, name), (cls, plugin) in entries.items():
             missing = _missing_requirement(cls)
@@ -293,7 +309,7 @@ def build_registry(extra_plugins: Iterable[Any] = (), autoload: bool | None = No
         except Exception as e:  # its commands are missing; the other plugins' work
             broken[impl.plugin_name] = f"{type(e).__name__}: {e}"
             log.warning("plugin %s failed in rubblebridge_add_commands: %s", impl.plugin_name, e)
-    return Registry(pm, register._entries, broken, commands._commands)
+    return Registry(pm, register._entries, broken, commands._commands, commands._exports)
 
 
 _registry: Registry | None = None

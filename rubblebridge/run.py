@@ -217,8 +217,20 @@ class Run:
         with contextlib.suppress(OSError):
             self.workdir.rmdir()  # only when empty
         self._cache[stage] = out
+        if stage in ("impact", "analysis"):
+            self._write_xdmf()
         self._hook(stage, summary)
         log.info("stage %s: done in %.1f s", stage, summary["wall_time_s"])
+
+    def _write_xdmf(self) -> None:
+        """RUN.xdmf beside the archive (ParaView / VisIt); a failure is a warning, not a lost run."""
+        from .exports.xdmf import write_xdmf
+
+        try:
+            log.info("xdmf: %s", write_xdmf(self.archive.path))
+        except Exception as e:  # noqa: BLE001 - the archive is complete; `rubblebridge export xdmf` retries
+            log.warning("xdmf: not written (%s: %s); `rubblebridge export xdmf %s` writes it",
+                        type(e).__name__, e, self.archive.path)
 
     def _ensure(self, stage: str) -> Any:
         """Output of ``stage``: from the archive when up to date, else computed."""

@@ -130,20 +130,23 @@ def test_a_broken_plugin_command_leaves_the_others_working(registry_with, capsys
     assert "this plugin is broken" in out           # listed like a plugin whose backends broke
     assert cli.main(["wreck", "anything"]) == 1
     assert "command 'wreck' (plugin" in capsys.readouterr().err
-    assert {"export", "import", "hello", "wreck"} <= set(reg.commands)   # the other plugins' commands stay
+    assert {"import", "hello", "wreck"} <= set(reg.commands) and "lammps" in reg.exports   # the others stay
     with pytest.raises(SystemExit) as e:
         cli.main(["export", "--help"])
-    assert e.value.code == 0 and "export format" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert e.value.code == 0 and all(f in out for f in ("xdmf", "swift", "miluphcuda", "lammps")), out
 
 
 def test_lammps_plugin_adds_export_and_import():
     reg = build_registry()
-    assert {n: c.plugin for n, c in reg.commands.items()} == {"export": "rubblebridge_lammps",
-                                                              "import": "rubblebridge_lammps"}
+    assert {n: c.plugin for n, c in reg.commands.items()} == {"import": "rubblebridge_lammps"}
+    assert {n: c.plugin for n, c in reg.exports.items()} == {"lammps": "rubblebridge_lammps"}
     assert "export" not in cli.EXTERNAL_COMMANDS and "import" not in cli.EXTERNAL_COMMANDS
     names = list(cli.build_parser(reg)._subparsers._group_actions[0].choices)
     assert names == ["run", "validate", "backends", "info", "verify", "crossval", "analyse", "campaign",
                      "export", "import"]
+    export = cli.build_parser(reg)._subparsers._group_actions[0].choices["export"]
+    assert list(export._subparsers._group_actions[0].choices) == ["xdmf", "swift", "miluphcuda", "lammps"]
 
 
 def test_export_bad_input_exits_2(capsys, tmp_path):
@@ -268,3 +271,46 @@ def test_escape_diagnostic_gravity_is_the_default_else_the_exact_sum(monkeypatch
     with pytest.raises(InputError, match=r"^analysis.gravity_backend = 'kdtree-typo': must be an installed gravity "
                                          r"backend or 'none'; installed: .*kdtree.*; or 'default'"):
         runfile.check(runfile.parse(data, base_dir=ROOT / "inputs"))
+
+
+class HelloFormat:
+    @rubblebridge.hookimpl
+    def rubblebridge_add_commands(self, commands):
+        commands.add_export("hello", _configure_hello, _main_hello, help="a test export format")
+
+
+class XdmfAgain:
+    @rubblebridge.hookimpl
+    def rubblebridge_add_commands(self, commands):
+        commands.add_export("xdmf", _configure_hello, _main_hello)
+
+
+class TwoHelloFormats:
+    @rubblebridge.hookimpl
+    def rubblebridge_add_commands(self, commands):
+        commands.add_export("hello", _configure_hello, _main_hello)
+
+
+def test_a_plugin_adds_an_export_format(registry_with, capsys):
+    registry_with(HelloFormat())
+    assert cli.main(["export", "hello", "world", "--times", "2"]) == 0
+    assert capsys.readouterr().out.strip() == "hello world hello world"
+    assert cli.main(["export", "hello", "x", "--times", "0"]) == 2
+    assert "--times = 0: must be >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:   # argparse's usage error: exit 2, one line
+        cli.main(["export", "nosuch", "x"])
+    assert e.value.code == 2 and "invalid choice: 'nosuch'" in capsys.readouterr().err
+
+
+def test_an_export_format_taken_twice_names_both(registry_with):
+    reg = registry_with(XdmfAgain())
+    with pytest.raises(PluginError, match="export format 'xdmf' is a rubblebridge format already"):
+        cli.build_parser(reg)
+    with pytest.raises(PluginError, match="export format 'hello' registered twice"):
+        build_registry(extra_plugins=[HelloFormat(), TwoHelloFormats()])
+    with pytest.raises(PluginError, match="export format name 'Bad': must be"):
+        class Bad:
+            @rubblebridge.hookimpl
+            def rubblebridge_add_commands(self, commands):
+                commands.add_export("Bad", _configure_hello, _main_hello)
+        build_registry(extra_plugins=[Bad()])

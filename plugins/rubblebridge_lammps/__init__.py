@@ -133,6 +133,6 @@ def rubblebridge_add_backends(register):
 def rubblebridge_add_commands(commands):
     from . import cli
 
-    commands.add("export", cli.configure_export, cli.main_export,
-                 help="export a run as a LAMMPS data file + input script (runs without Python)")
+    commands.add_export("lammps", cli.configure_export, cli.main_export,
+                        help="a run file as a LAMMPS data file + input script (runs without Python)")
     commands.add("import", cli.configure_import, cli.main_import, help="turn LAMMPS dumps into a run archive")

@@ -1,6 +1,6 @@
-"""CLI glue: ``rubblebridge export lammps RUN_FILE OUTDIR`` and
+"""CLI glue: ``rubblebridge export lammps RUN_FILE OUTDIR`` (an export format) and
 ``rubblebridge import lammps DUMP... --output RUN.h5`` (added through the plugin's
-``rubblebridge_add_commands`` hook)."""
+``rubblebridge_add_commands`` hook: ``add_export`` and ``add``)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ log = logging.getLogger("rubblebridge.lammps.cli")
 
 
 def configure_export(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("format", choices=["lammps"], help="export format")
     parser.add_argument("run_file", help="run file (TOML); its solver must be lammps-rubble, lammps-smd or lammps-peri")
     parser.add_argument("outdir", help="directory for impact.data, in.impact, body.npz, README.txt")
     parser.add_argument("--steps", type=int, default=None, help="run exactly N steps instead of until t_end")

@@ -25,6 +25,7 @@ import numpy as np
 from rubblebridge.backends import GravityBackend, StageContext
 from rubblebridge.errors import InputError, SolverError
 from rubblebridge.model import FLAG_ERODED, ImpactSetup, Snapshot, SolverResult
+from rubblebridge.progress import SimTimeBar
 
 from . import _mpi, script
 from .capture import fd_capture
@@ -311,17 +312,12 @@ class Runner:
             self._emit(final)
             last_step = s.step()
         wall_run0 = self._wall_run0 = time.perf_counter()
-        bar = None
-        if self.ctx.progress and self.rank == 0:
-            from tqdm import tqdm  # noqa: PLC0415
-
-            bar = tqdm(total=o.t_end, unit="s", desc=f"impact ({self.engine}/{self.layout.pair})", leave=False)
-            bar.update(self.elapsed())
+        bar = SimTimeBar(f"impact ({self.engine}/{self.layout.pair})", o.t_end, self.elapsed(), s.step(),
+                         enabled=self.ctx.progress and self.rank == 0)
         try:
             final, last_step = self._loop(k, t_snap, final, last_step, bar)
         finally:
-            if bar is not None:
-                bar.close()
+            bar.close()
         self._last_emitted_step = last_step
         return self._result(final, wall0, wall_run0)
 
@@ -378,8 +374,7 @@ class Runner:
             nrun = int(min(nrun, o.chunk_steps, o.max_steps - step))
             s.cmd(f"run {nrun} pre no post no")
             self._raise_gravity_error()
-            if bar is not None:
-                bar.update(max(0.0, min(o.t_end, self.elapsed()) - bar.n))
+            bar.update(self.elapsed(), s.step())
         return final, last_step
 
     def _result(self, final, wall0, wall_run0) -> SolverResult:

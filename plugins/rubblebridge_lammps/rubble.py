@@ -75,6 +75,7 @@ import numpy as np
 from rubblebridge.backends import StageContext
 from rubblebridge.errors import InputError, SolverError
 from rubblebridge.model import ImpactSetup, Material, Snapshot, SolverResult
+from rubblebridge.progress import SimTimeBar
 
 from . import _mpi, script
 from .engine import RESTART_STATE, Session, emit_snapshot, gather_by_tag, prepare_files, raise_gravity_error
@@ -729,12 +730,8 @@ class RubbleRunner:
             last_step = s.step()
         wall_run0 = self._wall_run0 = time.perf_counter()
         steps0 = s.step()
-        bar = None
-        if self.ctx.progress and self.rank == 0:
-            from tqdm import tqdm  # noqa: PLC0415
-
-            bar = tqdm(total=o.t_end, unit="s", desc="impact (lammps-rubble)", leave=False)
-            bar.update(self.elapsed())
+        bar = SimTimeBar("impact (lammps-rubble)", o.t_end, self.elapsed(), steps0,
+                         enabled=self.ctx.progress and self.rank == 0)
         reason = "t_end"
         try:
             while k <= o.n_snapshots:
@@ -766,11 +763,9 @@ class RubbleRunner:
                 if s.step() == step_before:
                     raise SolverError(f"lammps-rubble: LAMMPS made no step at t = {t:.6g} s (step {step_before})",
                                       step=step_before)
-                if bar is not None:
-                    bar.update(max(0.0, min(o.t_end, self.elapsed()) - bar.n))
+                bar.update(self.elapsed(), s.step())
         finally:
-            if bar is not None:
-                bar.close()
+            bar.close()
         if last_step != s.step():
             final = self.snapshot()
             self._emit(final)

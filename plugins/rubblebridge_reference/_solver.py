@@ -49,6 +49,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from rubblebridge.errors import InputError, SolverError
+from rubblebridge.progress import SimTimeBar
 from rubblebridge.model import ImpactSetup, Snapshot, SolverResult
 from rubblebridge.physics import damage as dmg
 from rubblebridge.physics import eos
@@ -594,12 +595,7 @@ class ReferenceRun:
         stepper = self.step_leapfrog if o.integrator == "leapfrog" else self.step_rk2
         last = self.snapshot(st, rt, step, t)
         reason = "t_end"
-        bar = None
-        if ctx.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=o.t_end, initial=t, unit="s", unit_scale=True, desc="reference SPH (simulated time)",
-                       leave=False)
+        bar = SimTimeBar("impact (reference)", o.t_end, t, step, enabled=ctx.progress)
         try:
             while t < o.t_end * (1 - 1e-12):
                 if step >= o.max_steps:
@@ -624,8 +620,7 @@ class ReferenceRun:
                 diag = self.diagnostics(st, rt, t, dt)
                 self.append_series(diag)
                 self.check(st, step, diag)
-                if bar is not None:
-                    bar.update(dt)
+                bar.update(t, step)
                 at_rest = self.at_rest(st, rt, t, t_ramp)
                 if out or at_rest:
                     k_out += 1
@@ -643,8 +638,7 @@ class ReferenceRun:
                     self.log.info("reference: nothing moves any more at t = %.6g s (step %d)", t, step)
                     break
         finally:
-            if bar is not None:
-                bar.close()
+            bar.close()
         if last.step != step:
             last = self.snapshot(st, rt, step, t)
             sink(last)
