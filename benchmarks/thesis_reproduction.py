@@ -1,7 +1,8 @@
 """Reproduction study of the thesis's published outcomes (Deller 2015; MODEL.md §10-§11).
 
 For one or more material *variants* (dotted run-file overrides, values read as TOML like
-``--set``) it runs, on one geometry derived from ``inputs/quickstart.toml``:
+``--set``) it runs, on one geometry derived from ``inputs/study_body_30m.toml`` (the 30 m body that was the quickstart
+until 2026-12-24; the results in benchmarks/results/thesis_reproduction/ were run on it):
 
 1. Q*_S speed series (fixed projectile radius) on three bodies of the same excised pile: a
    solid monolith (``fill.body = "monolith-solid"``), a random-porosity monolith
@@ -70,7 +71,7 @@ from rubblebridge.runfile import apply_overrides, read_toml
 from rubblebridge.runfile_read import parse_override
 
 ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_BASE = ROOT / "inputs" / "quickstart.toml"
+DEFAULT_BASE = ROOT / "inputs" / "study_body_30m.toml"   # the quickstart before its resize
 DEFAULT_SPEEDS = (150.0, 300.0, 500.0, 800.0, 1200.0, 2000.0)
 
 log = logging.getLogger("thesis_reproduction")
@@ -806,7 +807,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--output", default="runs/thesis_reproduction", help="folder of the archives and the report")
     ap.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
                     help="a material variant (repeatable); default one variant 'default' without overrides")
-    ap.add_argument("--base", default=str(DEFAULT_BASE), help="base run file (a sphere; default inputs/quickstart.toml)")
+    ap.add_argument("--base", default=str(DEFAULT_BASE), help="base run file (a sphere; default inputs/study_body_30m.toml)")
     ap.add_argument("--radius", type=float, help="target radius (m; default the base's, 30)")
     ap.add_argument("--dx", type=float, help="lattice spacing (m; default the base's, 1.5)")
     ap.add_argument("--impactor-radius", type=float, help="projectile radius (m; default the base's, 3)")

@@ -365,7 +365,7 @@ class ReaccumulatorConformance(_Base):
     collapse_fraction = 0.9
     #: hot cloud: M_lr / M_target at most this (mutually bound neighbours may stay together)
     disperse_fraction = 0.1
-    #: |sum m v (end) - sum m v (hand-off)| / sum m |v| (hand-off); exact pair forces give round-off
+    #: ``|sum m v (end) - sum m v (hand-off)| / sum m |v| (hand-off)``; exact pair forces give round-off
     momentum_rtol = 1e-6
     #: options that make the backend write its resume files often (e.g. a short checkpoint interval)
     checkpoint_options: dict = {}

@@ -195,7 +195,7 @@ def test_cli_usage_error_exits_2():
     ({"impact__speed": 299792458.0}, r"^impact\.speed = 299792458\.0: must be > 0\.0 and below the speed of light"),
     ({"pebbles__v_min": 3e8}, r"^pebbles\.v_min = 300000000\.0: .*speed of light"),
     ({"shape__radius": 1e308}, r"^shape\.radius = 1e\+308: must be > 0\.0 and between 1e-6 m and 1e8 m"),
-    ({"fill__dx": 1e-3}, r"^fill\.dx = 0\.001 m with shape\.radius = 30 m: gives ~7\.9\de\+13 particles"),
+    ({"fill__dx": 1e-3}, r"^fill\.dx = 0\.001 m with shape\.radius = 20 m: gives ~2\.3\de\+13 particles"),
     ({"impact__radius": 1.0}, r"^impact\.radius = 1 m: must be >= the lattice spacing fill\.dx = 1\.5 m"),
     ({"material__name": ["olivine"]}, r"^material\.name = \['olivine'\]: must be a string"),
     ({"material__C1": 10**400}, r"^material\.C1 = <integer of ~401 digits>: must be a 64-bit integer"),
@@ -237,15 +237,15 @@ def test_speed_just_below_c_is_accepted_by_the_options():
 
 
 def test_particle_count_against_memory(monkeypatch):
-    """The count check uses the machine's memory: 2.35e4 particles of the quickstart need
-    ~46 MiB at 2 KiB each, refused on a machine of 32 MiB, accepted here."""
+    """The count check uses the machine's memory: 7.0e3 particles of the quickstart need
+    ~14 MiB at 2 KiB each, refused on a machine of 8 MiB, accepted here."""
     d = _with(excise__n_estimate=1000)
     parse(d)
     from rubblebridge import runfile_checks
 
-    monkeypatch.setattr(runfile_checks, "_physical_memory", lambda: 32 * 2**20)
-    with pytest.raises(InputError, match=r"^fill\.dx = 1\.5 m with shape\.radius = 30 m: gives ~2\.\d+e\+04 "
-                                         r"particles .* more than this machine's 0\.0312 GiB"):
+    monkeypatch.setattr(runfile_checks, "_physical_memory", lambda: 8 * 2**20)
+    with pytest.raises(InputError, match=r"^fill\.dx = 1\.5 m with shape\.radius = 20 m: gives ~6\.9\d*e\+03 "
+                                         r"particles .* more than this machine's 0\.0078\d* GiB"):
         parse(d)
 
 
@@ -357,7 +357,7 @@ def test_cli_run_reports_a_bad_mesh_before_anything_runs(tmp_path):
     out = tmp_path / "r.h5md"
     res = _cli("run", str(QUICK), "-o", str(out), "--set", "shape.radius=[]")
     assert res.returncode == 2 and "shape.radius = []: must be a number" in res.stderr, res.stderr  # TOML value
-    text = re.sub(r'kind = "sphere"\nradius = 30\.0[^\n]*', f'kind = "mesh"\npath = "{garbage}"\nunits = "m"',
+    text = re.sub(r'kind = "sphere"\nradius = 20\.0[^\n]*', f'kind = "mesh"\npath = "{garbage}"\nunits = "m"',
                   QUICK.read_text())
     assert str(garbage) in text
     p = tmp_path / "mesh.toml"

@@ -32,7 +32,7 @@ def _hand_qstar(points, level=0.5):
     return math.nan, None
 
 
-META = {"base_file": "inputs/quickstart.toml", "radius_m": 30.0, "dx_m": 1.5, "h_factor": 1.0,
+META = {"base_file": "inputs/study_body_30m.toml", "radius_m": 30.0, "dx_m": 1.5, "h_factor": 1.0,
         "impactor_radius_m": 3.0, "pebbles": {"n": 150, "alpha": 2.5, "r_min": 4.5, "r_max": 12.0},
         "target_void_fraction": 0.15, "bulk_porosity": 0.3, "profile": "solid-inside", "lattice": "cubic",
         "solver": "lammps-rubble", "t_end_s": 0.15, "stop_when_converged": True, "converge_window": 2.0,
