@@ -50,7 +50,9 @@ Integrity
     the HDF5 Fletcher32 filter; every group written carries ``__crc32__`` over its
     attributes and ``__members__``, the names of its children. Reads verify what
     they read; :meth:`Archive.verify` checks everything. A mismatch, a missing
-    dataset, or a stage marked complete without its output raises
+    dataset, a pipeline stage group deleted or added outside rubblebridge (the root's
+    checksummed ``__stages__`` attribute lists the stages present after every write), or a
+    stage marked complete without its output raises
     :class:`~rubblebridge.errors.ArchiveError` naming the object. A completed
     impact stage records the number of snapshots, the last step and time, so a
     dropped snapshot is detected.
@@ -80,6 +82,8 @@ log = logging.getLogger("rubblebridge.archive")
 
 FORMAT = "rubblebridge-archive-2"
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+#: root attribute (covered by the root's checksum): JSON list of the pipeline stages under /stages
+STRUCTURE = "__stages__"
 
 
 class NotAnArchive(InputError, ArchiveError):
@@ -158,6 +162,7 @@ class Archive(TrajectoryMixin):
                 if "format" not in f.attrs:
                     self._init_file(f)
                 yield f
+                self._record_structure(f)
                 _seal_group(f, members=False)
                 f.flush()
             _fsync_file(tmp)
@@ -167,6 +172,44 @@ class Archive(TrajectoryMixin):
         finally:
             if not ok and tmp.exists():
                 tmp.unlink()
+
+    @staticmethod
+    def _record_structure(f: h5py.File) -> None:
+        """The pipeline stages present, in the root's checksummed attributes: a stage group deleted
+        or added outside rubblebridge (or /stages itself deleted) no longer matches."""
+        st = f.get("stages")
+        f.attrs[STRUCTURE] = json.dumps([s for s in STAGES if st is not None and s in st])
+
+    def _check_structure(self, f: h5py.File) -> None:
+        recorded = f.attrs.get(STRUCTURE)
+        if recorded is None:  # an archive of an older rubblebridge: nothing recorded
+            return
+        want = json.loads(_plain(recorded))
+        st = f.get("stages")
+        have = [s for s in STAGES if st is not None and s in st]
+        if have != want:
+            gone, extra = [s for s in want if s not in have], [s for s in have if s not in want]
+            what = (f"stage group(s) {', '.join('/stages/' + s for s in gone)} deleted" if gone else "") + \
+                ("; " if gone and extra else "") + \
+                (f"stage group(s) {', '.join('/stages/' + s for s in extra)} added" if extra else "")
+            raise ArchiveError(f"{self.path}: {what} outside rubblebridge (the archive recorded stages "
+                               f"{', '.join(want) or 'none'}); 'rubblebridge run' recomputes them")
+
+    def repair_structure(self) -> None:
+        """Before a run: a stage group added outside rubblebridge is removed (a deleted one is
+        recomputed by the run as any missing stage is); both are logged."""
+        with self.open() as f:
+            try:
+                self._check_structure(f)
+                return
+            except ArchiveError as e:
+                log.warning("%s", e)
+            want = json.loads(_plain(f.attrs[STRUCTURE]))
+            extra = [s for s in STAGES if "stages" in f and s in f["stages"] and s not in want]
+        if extra:
+            with self.transaction() as f:
+                for s in extra:
+                    del f["stages"][s]
 
     @staticmethod
     def _init_file(f: h5py.File) -> None:
@@ -340,6 +383,8 @@ class Archive(TrajectoryMixin):
         with self.open() as f:
             _check_group(f, self._where(), members=False)
             checked.append("provenance")
+            self._check_structure(f)
+            checked.append("stage list")
             names = list(f.get("stages", {}))
         for s in STAGES:
             if s in names:

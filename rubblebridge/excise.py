@@ -39,6 +39,7 @@ import numpy as np
 from .errors import InputError
 from .model import GRAZING, INSIDE, OUTSIDE, Excised  # noqa: F401 (Excised lives in model; kept importable here)
 from .options import Options, opt
+from .geometry import unit_vector
 from .shapes import Shape, check_surface_point, lonlat_to_direction
 
 log = logging.getLogger("rubblebridge.excise")
@@ -66,8 +67,7 @@ class ForcedPebbleOptions(Options):
 
     def unit_direction(self) -> np.ndarray:
         if self.direction is not None:
-            d = np.asarray(self.direction, float)
-            return d / np.linalg.norm(d)
+            return unit_vector(self.direction)
         return lonlat_to_direction(self.lon_deg, self.lat_deg)
 
 

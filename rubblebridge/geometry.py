@@ -42,13 +42,27 @@ def check_surface_point(where: str, lon_deg, lat_deg, vector, vector_key: str = 
         raise InputError(f"{where}: give either lon_deg/lat_deg or {vector_key} = [x, y, z]{one}")
     if required and not has_ll and vector is None:
         raise InputError(f"{where}: give either lon_deg/lat_deg or {vector_key} = [x, y, z]{one}")
-    if vector is not None and vector_key == "direction" and not np.any(np.asarray(vector, float) != 0):
-        raise InputError(f"{where}.{vector_key} = {list(vector)}: must be non-zero")
+    if vector is not None and vector_key == "direction":
+        v = np.asarray(vector, float)
+        if not np.isfinite(v).all():
+            raise InputError(f"{where}.{vector_key} = {list(vector)}: must be finite")
+        if not np.any(v != 0):
+            raise InputError(f"{where}.{vector_key} = {list(vector)}: must be non-zero")
+
+
+def unit_vector(v) -> np.ndarray:
+    """``v / |v|`` without overflow or underflow: scaled by its largest component first, so
+    ``[1e308, 1e308, 1e308]`` and ``[1e-320, 0, 0]`` normalise exactly (a zero vector is a ValueError)."""
+    d = np.asarray(v, float)
+    big = np.abs(d).max()
+    if not big > 0 or not np.isfinite(big):
+        raise ValueError(f"cannot normalise {d.tolist()}")
+    d = d / big
+    return d / np.linalg.norm(d)
 
 
 def direction_to_lonlat(direction: np.ndarray) -> tuple[float, float]:
-    d = np.asarray(direction, float)
-    d = d / np.linalg.norm(d)
+    d = unit_vector(direction)
     return float(np.degrees(np.arctan2(d[1], d[0]))), float(np.degrees(np.arcsin(np.clip(d[2], -1, 1))))
 
 

@@ -35,6 +35,7 @@ from .errors import InputError
 from .lattice import LATTICES, sites_in_ball
 from .model import PROJECTILE, Body, ImpactSetup, Material
 from .options import Options, opt
+from .geometry import unit_vector
 from .shapes import check_surface_point, lonlat_to_direction
 
 log = logging.getLogger("rubblebridge.projectile")
@@ -67,8 +68,7 @@ class ImpactOptions(Options):
 
     def unit_direction(self) -> np.ndarray:
         if self.direction is not None:
-            d = np.asarray(self.direction, float)
-            return d / np.linalg.norm(d)
+            return unit_vector(self.direction)
         if self.lon_deg is not None:
             return lonlat_direction(self.lon_deg, self.lat_deg)
         return np.array([1.0, 0.0, 0.0])

@@ -129,6 +129,8 @@ class Run:
         return self._execute_mpi(comm, last, i_from)
 
     def _prepare(self, i_from: int | None) -> None:
+        if self.archive.exists:
+            self.archive.repair_structure()   # stage groups deleted or added outside rubblebridge
         self._write_provenance()
         if i_from is not None:
             for s in STAGES[:i_from]:

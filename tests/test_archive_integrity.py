@@ -291,3 +291,31 @@ def test_killed_between_snapshot_and_checkpoint_resumes_one_snapshot_back(origin
                        ("impact", "energy_drift_rel")):
         assert s[stage][key] == original[1][stage][key], key
     np.testing.assert_array_equal(Archive(copy).timeseries()["e_tot_J"], Archive(original[0]).timeseries()["e_tot_J"])
+
+
+@pytest.mark.parametrize("tamper, says", [
+    (lambda f: f.__delitem__("stages"), "stage group(s) /stages/pebbles, /stages/aggregate"),
+    (lambda f: f["stages"].__delitem__("excise"), "stage group(s) /stages/excise deleted"),
+    (lambda f: f["stages"].__delitem__("analysis"), "stage group(s) /stages/analysis deleted"),
+    (lambda f: f["stages"].create_group("reaccumulate"), "stage group(s) /stages/reaccumulate added"),
+])
+def test_deleted_or_added_stage_groups_are_detected_and_recomputed(original, copy, capsys, caplog, tamper, says):
+    with h5py.File(copy, "r+") as f:   # h5py leaves every remaining checksum intact
+        tamper(f)
+    code, out, err = _cli(capsys, "info", "--check", str(copy))
+    assert code == 1 and says in err and "archive verified" not in out, err
+    s = _rerun(copy, caplog)
+    gone = [st for st in ("pebbles", "aggregate", "excise", "analysis") if st in says]
+    for st in gone:
+        assert f"stage {st}: running" in caplog.text, st
+    assert s["analysis"]["m_lr_fraction"] == original[1]["analysis"]["m_lr_fraction"]
+    code, out, err = _cli(capsys, "info", "--check", str(copy))
+    assert code == 0 and "archive verified" in out, err   # the run rewrote the record
+
+
+def test_structure_check_fails_on_a_changed_record(original, copy, capsys):
+    """The record itself is covered by the root checksum: editing it is a checksum mismatch."""
+    with h5py.File(copy, "r+") as f:
+        f.attrs["__stages__"] = '["pebbles"]'
+    code, out, err = _cli(capsys, "info", "--check", str(copy))
+    assert code == 1 and "checksum mismatch" in err

@@ -510,8 +510,15 @@ def test_resume_reproduces_bitwise(tmp_path):
     rres = cls(cls.Options.from_mapping(opts, where="solver")).run(setup, grav(), ctx)
     assert rest[-1].step == full[-1].step
     assert rres.summary["resumed"] and rres.summary["resumed_exact"]
-    for k in ("gravity_calls", "gravity_refreshes"):
-        assert rres.summary[k] == rfull.summary[k], k
+    # every counter counts the whole run, not only the resumed part (wall times aside)
+    skip = ("wall", "_s_per", "particle_steps_per_s", "resumed", "gravity_callback_s", "gravity_backend_s",
+            "gravity_near_s", "gravity_share", "gravity_in_run")
+    keys = [k for k in rfull.summary if not any(x in k for x in skip)]
+    assert {"gravity_calls", "gravity_refreshes", "gravity_partial_refreshes", "gravity_partial_particles",
+            "gravity_refresh_reasons", "gravity_error_checks"} <= set(keys)
+    assert rfull.summary["gravity_partial_refreshes"] > 0 or rfull.summary["gravity_refresh_reasons"]
+    for k in keys:
+        assert rres.summary[k] == rfull.summary[k], (k, rres.summary[k], rfull.summary[k])
     assert rres.timeseries["time_s"].tolist() == rfull.timeseries["time_s"].tolist()
     for k in ("position", "velocity", "density", "energy", "deviatoric_stress", "plastic_strain", "damage"):
         assert np.array_equal(getattr(rest[-1], k), getattr(full[-1], k)), k

@@ -789,11 +789,13 @@ class RubbleRunner:
         if self.coupler is not None:
             g = self.coupler   # per-rank gravity seconds of this run part (since the start or the resume)
             per_rank = [g.backend_seconds] if self.size == 1 else _mpi.comm().allgather(g.backend_seconds)
-            summary.update(gravity_partial_refreshes=g.partial_refreshes, gravity_partial_particles=g.partial_particles,
-                           gravity_near_s=g.near_seconds, gravity_error_checks=cnt["gravity_error_checks"],
+            summary.update(gravity_partial_refreshes=cnt["gravity_partial_refreshes"],
+                           gravity_partial_particles=cnt["gravity_partial_particles"],
+                           gravity_near_s=cnt["gravity_near_s"], gravity_error_checks=cnt["gravity_error_checks"],
                            gravity_error_max=cnt["gravity_error_max"],
                            gravity_error_mean=cnt["gravity_error_sum"] / max(1, cnt["gravity_error_checks"]),
-                           gravity_refresh_reasons=",".join(f"{k}:{v}" for k, v in sorted(g.why.items())))
+                           gravity_refresh_reasons=",".join(f"{k}:{v}" for k, v in
+                                                            sorted(cnt["gravity_refresh_reasons"].items())))
             summary.update(gravity_backend_s_rank_max=float(max(per_rank)),
                            gravity_backend_s_rank_min=float(min(per_rank)), gravity_threads_per_rank=g.threads_used())
             summary.update(gravity_callback_s=cnt["gravity_callback_s"], gravity_calls=cnt["gravity_calls"],
@@ -833,7 +835,14 @@ class RubbleRunner:
                      gravity_in_run_s=p.get("gravity_in_run_s", 0.0) + g.seconds_in_run,
                      gravity_error_checks=int(p.get("gravity_error_checks", 0)) + len(g.measured),
                      gravity_error_sum=p.get("gravity_error_sum", 0.0) + sum(e for _, e in g.measured),
-                     gravity_error_max=max([p.get("gravity_error_max", 0.0)] + [e for _, e in g.measured]))
+                     gravity_error_max=max([p.get("gravity_error_max", 0.0)] + [e for _, e in g.measured]),
+                     gravity_partial_refreshes=int(p.get("gravity_partial_refreshes", 0)) + g.partial_refreshes,
+                     gravity_partial_particles=int(p.get("gravity_partial_particles", 0)) + g.partial_particles,
+                     gravity_near_s=p.get("gravity_near_s", 0.0) + g.near_seconds)
+            why = dict(p.get("gravity_refresh_reasons", {}))
+            for k, v in g.why.items():
+                why[k] = int(why.get(k, 0)) + int(v)
+            c["gravity_refresh_reasons"] = why
         return c
 
     def _initial_state(self) -> None:
