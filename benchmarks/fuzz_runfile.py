@@ -175,6 +175,7 @@ class Mutator:
             ("backend", self.m_backend), ("names", self.m_names), ("physics", self.m_physics),
             ("campaign", self.m_campaign), ("combination", self.m_combination), ("long_value", self.m_long_value),
             ("nested_tables", self.m_nested_tables), ("vectors", self.m_vectors), ("any_leaf", self.m_any_leaf),
+            ("float_ceiling", self.m_float_ceiling), ("array_table", self.m_array_table),
         ]
 
     def make(self) -> Mutation:
@@ -232,7 +233,7 @@ class Mutator:
         w = self.work
         choices = [("x" * 5000 + ".obj", "invalid"), ("a/" * 2000 + "x.obj", "invalid"),
                    ("no_such_mesh.obj", "invalid"), (str(ROOT / "README.md"), "invalid"),
-                   (str(INPUTS / "quickstart.toml"), "invalid"), (str(INPUTS / "shapes"), "invalid"),
+                   (str(INPUTS / "quickstart.toml"), "invalid"), ("/proc/version", "invalid"), (str(INPUTS / "shapes"), "invalid"),
                    (str(w / "garbage.obj"), "invalid"), (str(w / "empty.obj"), "invalid"),
                    (str(w / "binary.stl"), "invalid"), (str(w / "flat.obj"), "invalid"), (str(w / "nan.obj"), "invalid"),
                    (str(w / "a_folder"), "invalid"), ("/dev/null", "invalid"), ("bad\nname.obj", "invalid"),
@@ -377,6 +378,29 @@ class Mutator:
             expect = "any"   # within the 64-bit range; their own bounds decide
         return Mutation("", "", emit(data), keys, expect, f"{sec}.{key} = {v!r}"[:60])
 
+    #: float options that once took 1e308 (issue 27) and the material constants: all refused now
+    CEILING_KEYS = [("gravity", "theta"), ("aggregate", "ke_over_pe_max"), ("aggregate", "separation_rate"),
+                    ("solver", "av_eta"), ("solver", "beta"), ("solver", "alpha"), ("material", "B"),
+                    ("material", "mu_d"), ("material", "mu_i"), ("material", "Y_M"), ("material", "S1"),
+                    ("material", "gamma"), ("material", "eps_fc"), ("analysis", "link_length_factor"),
+                    ("pebbles", "alpha"), ("pebbles", "r_max"), ("aggregate", "rattle_factor"),
+                    ("aggregate", "project_above"), ("solver", "dt_force"), ("solver", "box_padding")]
+
+    def m_float_ceiling(self, base, text, data) -> Mutation:
+        sec, key = self.rng.choice(self.CEILING_KEYS)
+        v = self.rng.choice([1e308, 1.7e308, 1e30, 1e7])
+        if sec not in data or not isinstance(data[sec], dict):
+            data[sec] = {}
+        data[sec][key] = v
+        keys = [f"{sec}.{key}", sec]
+        return Mutation("", "", emit(data), keys, "invalid" if sec in data else "any", f"{sec}.{key} = {v!r}")
+
+    def m_array_table(self, base, text, data) -> Mutation:
+        """``[[table]]`` after ``[table]`` (or the reverse): tomllib's error must name the table."""
+        sec = self.rng.choice([k for k, v in data.items() if isinstance(v, dict)] or ["pebbles"])
+        extra = f"\n[[{sec}]]\nx = 1\n" if self.rng.random() < 0.5 else f"\n[{sec}]\nx = 1\n"
+        return Mutation("", "", text + extra, [f"[[{sec}]]", f"[{sec}]", sec], "invalid", f"[[{sec}]] again")
+
     def m_campaign(self, base, text, data) -> Mutation:
         camp = data.get("campaign") if isinstance(data.get("campaign"), dict) else {
             "vary": "impact.speed", "values": [300.0, 1000.0, 3000.0]}
@@ -495,6 +519,11 @@ def judge(m: Mutation, rc: int, stderr: str) -> Outcome:
     errs = [ln for ln in stderr.splitlines() if ln.startswith("rubblebridge: ")]
     msg = errs[-1].split(": ", 2)[-1] if errs else ""
     out = Outcome(m, rc, msg, len(errs))
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    if rc == 2 and len(lines) > 1:
+        out.problems.append(f"{len(lines) - 1} other lines before the error (log lines)")
+    if rc == 2 and lines and len(lines[-1]) > MESSAGE_LIMIT:
+        out.problems.append(f"error line of {len(lines[-1])} characters with its prefix")
     if "Traceback" in stderr:
         out.problems.append("traceback")
     if rc == 1:

@@ -38,7 +38,10 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # usage errors are bad input: exit 2, one line
         if self.note and "invalid choice" in message:
             message = f"{message}; {self.note}"
-        self.exit(2, f"rubblebridge: error: {message}\n")
+        from .errors import MESSAGE_LIMIT, clip
+
+        prefix = "rubblebridge: error: "
+        self.exit(2, f"{prefix}{clip(message, MESSAGE_LIMIT - len(prefix))}\n")
 
 
 def _overrides(args) -> dict:
@@ -298,10 +301,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         logging.captureWarnings(True)
         return int(args.func(args) or 0)
     except InputError as e:
-        print(f"rubblebridge: error: {_one_line(e)}", file=sys.stderr)
+        _say("rubblebridge: error: ", str(e))
         return 2
     except Unsupported as e:  # the chosen backend cannot express the run file: bad input for it
-        print(f"rubblebridge: error: not supported by the chosen backend: {_one_line(e)}", file=sys.stderr)
+        _say("rubblebridge: error: not supported by the chosen backend: ", str(e))
         return 2
     except KeyboardInterrupt:
         print("rubblebridge: interrupted (the archive keeps every completed write; run again to resume)",
@@ -310,16 +313,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RubbleBridgeError as e:
         if debug:
             raise
-        print(f"rubblebridge: failed: {_one_line(e)}", file=sys.stderr)
+        _say("rubblebridge: failed: ", str(e))
         return 1
     except SystemExit:
         raise
     except Exception as e:  # a bug or an engine failure we did not type
         if debug:
             raise
-        print(f"rubblebridge: failed: {type(e).__name__}: {_one_line(e)} (run with --debug for the traceback)",
-              file=sys.stderr)
+        _say(f"rubblebridge: failed: {type(e).__name__}: ", str(e), " (run with --debug for the traceback)")
         return 1
+
+
+def _say(prefix: str, message: str, suffix: str = "") -> None:
+    """One line on stderr of at most MESSAGE_LIMIT characters, prefix and suffix included."""
+    from .errors import MESSAGE_LIMIT, clip
+
+    print(prefix + clip(message, MESSAGE_LIMIT - len(prefix) - len(suffix)) + suffix, file=sys.stderr)
 
 
 def _one_line(e: BaseException) -> str:

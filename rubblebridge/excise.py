@@ -58,7 +58,8 @@ class ForcedPebbleOptions(Options):
     radius: float = opt(gt=0.0, doc="forced pebble radius", unit="m")
     lon_deg: float | None = opt(None, ge=-360.0, le=360.0, doc="longitude of the surface point", unit="deg")
     lat_deg: float | None = opt(None, ge=-90.0, le=90.0, doc="latitude of the surface point", unit="deg")
-    direction: tuple[float, float, float] | None = opt(None, doc="direction of the surface point (body frame)")
+    direction: tuple[float, float, float] | None = opt(None, doc="direction of the surface point (body frame)",
+                                                          scale_free=True)
     depth: float = opt(0.0, ge=0.0, doc="depth of the pebble's top below the surface point", unit="m")
     along: str = opt("normal", choices=("normal", "radial"), doc="direction in which the pebble is sunk")
 

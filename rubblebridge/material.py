@@ -93,6 +93,11 @@ class Material:
             v = getattr(self, k)
             if not lo <= v <= hi:
                 raise InputError(f"material.{k} = {v!r}: must be in [{lo:g}, {hi:g}]")
+        for k, (hi, unit) in PLAUSIBLE_MAX.items():   # beyond any rock or metal
+            v = getattr(self, k)
+            if not v <= hi:
+                raise InputError(f"material.{k} = {v!r}: must be <= {hi:g}{' ' + unit if unit else ''} "
+                                 "(beyond any solid material)")
         if self.flaw_seed != int(self.flaw_seed):
             raise InputError(f"material.flaw_seed = {self.flaw_seed!r}: must be an integer")
 
@@ -132,6 +137,13 @@ class Material:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+
+#: upper bounds (value, unit) of the material constants: an order of magnitude or more above any
+#: rock, metal or ice (the lower bounds are checked above)
+PLAUSIBLE_MAX = {"rho0": (1e5, "kg/m^3"), "gamma": (10.0, ""), "C1": (1e5, "m/s"), "S1": (10.0, ""),
+                 "shear_modulus": (1e13, "Pa"), "Y_i0": (1e13, "Pa"), "Y_M": (1e13, "Pa"), "Y_d0": (1e13, "Pa"),
+                 "Y_d_lim": (1e13, "Pa"), "yield_stress": (1e13, "Pa"), "p_c": (1e13, "Pa"), "mu_i": (10.0, ""),
+                 "mu_d": (10.0, ""), "eps_fc": (10.0, ""), "B": (1e-3, "per Pa"), "eps_ero": (1e3, "")}
 
 #: the olivine proxy of MODEL.md §7 (Table 2.2 of the thesis) as written: the equations the
 #: verification problems check (no tensile failure criterion beyond Y -> 0 and Ivanov damage)

@@ -45,18 +45,28 @@ UNIT_LIMITS: dict[str, tuple[float, float, str]] = {
     "s": (0.0, 3.2e9, "below 3.2e9 s (100 years)"),
     "t_ff": (0.0, 1e5, "below 1e5 free-fall times"),
     "Pa": (0.0, 1e15, "below 1e15 Pa"),
+    "m^3 kg^-1 s^-2": (0.0, 1e6, "below 1e6 m^3 kg^-1 s^-2"),
+    "J m^-2": (0.0, 1e9, "below 1e9 J m^-2"),
+    "J kg^-1 K^-1": (0.0, 1e6, "below 1e6 J kg^-1 K^-1"),
+    "deg": (0.0, 1e4, "below 1e4 degrees"),
 }
+#: a float option with no upper bound of its own and no unit in UNIT_LIMITS (a dimensionless
+#: factor, or a length in lattice spacings, free-fall times, ...) must stay below this magnitude
+DIMENSIONLESS_LIMIT = 1e6
 
 
 def opt(default: Any = _MISSING, *, gt=None, ge=None, lt=None, le=None, choices=None,
-        doc: str = "", unit: str = "", default_factory: Any = _MISSING, length=None):
+        doc: str = "", unit: str = "", default_factory: Any = _MISSING, length=None, scale_free: bool = False):
     """A dataclass field with validation metadata.
 
     gt/ge/lt/le: numeric bounds; choices: allowed values; length: required
-    sequence length; doc/unit: for the reference documentation.
+    sequence length; doc/unit: for the reference documentation. Floats are also held to the
+    plausibility of their unit (:data:`UNIT_LIMITS`) or, without an upper bound and a listed
+    unit, to :data:`DIMENSIONLESS_LIMIT`; ``scale_free``: only the direction of the vector
+    matters (it is normalised safely), no magnitude limit.
     """
     meta = {"gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "doc": doc,
-            "unit": unit, "length": length}
+            "unit": unit, "length": length, "scale_free": scale_free}
     if default_factory is not _MISSING:
         return field(default_factory=default_factory, metadata=meta)
     return field(default=default, metadata=meta)
@@ -73,6 +83,21 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     if meta.get("le") is not None:
         parts.append(f"<= {meta['le']}")
     return " and ".join(parts)
+
+
+def _plausible_text(meta: Mapping[str, Any], tp: Any) -> str:
+    """The range as checked: the option's own bounds and its unit's (or the dimensionless) limit."""
+    text = _range_text(meta)
+    if "float" not in str(tp):
+        return text
+    limit = UNIT_LIMITS.get(meta.get("unit") or "")
+    if limit is not None:
+        extra = f"|x| < {limit[1]:g}" + (f", 0 or |x| >= {limit[0]:g}" if limit[0] > 0 else "")
+    elif meta.get("scale_free") or meta.get("lt") is not None or meta.get("le") is not None:
+        return text
+    else:
+        extra = f"|x| < {DIMENSIONLESS_LIMIT:g}"
+    return f"{text} and {extra}" if text else extra
 
 
 def _type_name(tp: Any) -> str:
@@ -178,6 +203,11 @@ def _check_bounds(value: Any, meta: Mapping[str, Any], key: str) -> None:
             zero_ok = limit[0] > 0 and meta.get("gt") is None
             raise InputError(f"{key} = {show(value)}: must be {text + ' and ' if text else ''}"
                              f"{'0 or ' if zero_ok else ''}{limit[2]} in magnitude")
+        if (limit is None and isinstance(v, float) and not meta.get("scale_free") and meta.get("lt") is None
+                and meta.get("le") is None and not abs(v) < DIMENSIONLESS_LIMIT):
+            text = _range_text(meta)
+            raise InputError(f"{key} = {show(value)}: must be {text + ' and ' if text else ''}below "
+                             f"{DIMENSIONLESS_LIMIT:g} in magnitude")
 
 
 @dataclass(frozen=True)
@@ -243,7 +273,7 @@ class Options:
             default = f.default if f.default is not _MISSING else (
                 f.default_factory() if f.default_factory is not _MISSING else None)
             rows.append({"key": f.name, "type": _type_name(hints.get(f.name)), "default": default,
-                         "unit": f.metadata.get("unit", ""), "range": _range_text(f.metadata),
+                         "unit": f.metadata.get("unit", ""), "range": _plausible_text(f.metadata, hints.get(f.name)),
                          "choices": f.metadata.get("choices"), "doc": f.metadata.get("doc", "")})
         return rows
 

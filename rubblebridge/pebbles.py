@@ -37,7 +37,7 @@ class PebbleOptions(Options):
     """The ``[pebbles]`` table of a run file."""
 
     n: int = opt(ge=1, doc="number of pebbles")
-    alpha: float = opt(gt=0.0, doc="power-law index: dN/dR ~ R^-alpha (MODEL.md §3 formula)", unit="1")
+    alpha: float = opt(gt=0.0, le=10.0, doc="power-law index: dN/dR ~ R^-alpha (MODEL.md §3 formula)", unit="1")
     r_min: float = opt(gt=0.0, doc="smallest pebble radius", unit="m")
     r_max: float = opt(gt=0.0, doc="largest pebble radius (> r_min)", unit="m")
     v_min: float = opt(0.0, ge=0.0, doc="speed of an r_max pebble; |v| = v_min (M_max/M)^eta", unit="m/s")

@@ -56,7 +56,7 @@ class ImpactOptions(Options):
                                                            "from local north towards east", unit="deg")
     lon_deg: float | None = opt(None, ge=-360.0, le=360.0, doc="longitude of the impact point", unit="deg")
     lat_deg: float | None = opt(None, ge=-90.0, le=90.0, doc="latitude of the impact point", unit="deg")
-    direction: tuple[float, float, float] | None = opt(None, doc="direction of the impact point from the "
+    direction: tuple[float, float, float] | None = opt(None, scale_free=True, doc="direction of the impact point from the "
                                                                  "body centre (default +x)")
     height: float | None = opt(None, ge=0.0, doc="gap between the projectile's leading point and the "
                                                  "tangent plane at t = 0 (default 2 h + dx)", unit="m")

@@ -7,11 +7,13 @@ Part of :mod:`rubblebridge.runfile` (which re-exports every name here).
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
 import os
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any, Iterator, Mapping
 
 from .errors import InputError, show
 from .runfile_schema import BACKEND_SECTIONS
@@ -101,12 +103,19 @@ def _check_sizes(options: Mapping[str, Any], material: Material, shape_volume: f
     ex = options.get("excise")
     if ex is not None:
         _check_count(f"excise.n_estimate = {ex.n_estimate}", ex.n_estimate, "sample points", BYTES_PER_SAMPLE)
+    shape = options.get("shape")
+    sv = (shape_volume, "shape.path") if shape_volume is not None else _shape_volume(shape)
+    if peb is not None and sv is not None and sv[0] > 0:
+        r_eq = (3.0 * sv[0] / (4.0 * math.pi)) ** (1.0 / 3.0)
+        if peb.r_max > r_eq:
+            raise InputError(f"pebbles.r_max = {peb.r_max:g} m: must not exceed the target's volume-equivalent "
+                             f"radius {r_eq:.4g} m (from {sv[1].split(' = ')[0]}); a rubble pile's pebbles are "
+                             "well below it (R / 2 or less)")
     counts = particle_estimate(options, shape_volume)
     if counts is None:
         return
     fill, imp = options["fill"], options.get("impact")
     n_t, n_p = counts
-    shape = options.get("shape")
     if shape_volume is not None:
         source = f"shape.path volume {shape_volume:.4g} m^3"
     else:
@@ -241,12 +250,28 @@ def check_archive_path(path: str | Path, key: str = "output.path") -> None:
         raise InputError(f"{key} = {shown}: {e.strerror or e}") from None
 
 
+@contextlib.contextmanager
+def _quiet(*names: str) -> Iterator[None]:
+    """The named loggers at WARNING meanwhile: a check reports a bad value in one line, with no
+    progress lines of the work it did to find it before (the run itself logs them)."""
+    loggers = [logging.getLogger(n) for n in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(max(lg.getEffectiveLevel(), logging.WARNING))
+    try:
+        yield
+    finally:
+        for lg, lv in zip(loggers, levels):
+            lg.setLevel(lv)
+
+
 def _load_shape(opts: Any, base_dir: Path):
     """The shape of a run (mesh read, edits applied); any failure is an InputError naming shape.path."""
     from .shapes import load_shape
 
     try:
-        return load_shape(opts, base_dir)
+        with _quiet("rubblebridge.edits", "rubblebridge.shapes", "trimesh"):
+            return load_shape(opts, base_dir)
     except InputError as e:
         msg = str(e)
         for p in sorted({str(opts.path), str(Path(base_dir) / str(opts.path))}, key=len, reverse=True):

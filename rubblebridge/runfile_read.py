@@ -67,9 +67,11 @@ def _key_at(text: str, lineno: int) -> str:
     """The dotted key assigned on line ``lineno`` (1-based) of TOML ``text``, '' if none."""
     table = ""
     for i, line in enumerate(text.splitlines()[:lineno], start=1):
-        m = re.match(r"\s*\[+\s*([\w.\-\"' ]+?)\s*\]+", line)
+        m = re.match(r"\s*(\[+)\s*([\w.\-\"' ]+?)\s*\]+", line)
         if m and "=" not in line.split("]")[0]:
-            table = m.group(1).replace('"', "").replace("'", "").replace(" ", "")
+            table = m.group(2).replace('"', "").replace("'", "").replace(" ", "")
+            if i == lineno:   # the header itself: name the table as written ([x] or [[x]])
+                return _key_text(f"{m.group(1)}{table}{']' * len(m.group(1))}")
         elif i == lineno:
             k = re.match(r"\s*([\w.\-]+)\s*=", line)
             if k:

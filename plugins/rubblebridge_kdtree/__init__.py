@@ -108,7 +108,7 @@ log = logging.getLogger("rubblebridge.kdtree")
 class KDTreeOptions(GravityOptions):
     """Options of the k-D tree (plus G, softening, t_ramp of every gravity backend)."""
 
-    theta: float = opt(0.6, gt=0.0, doc="opening parameter: R_open = (2/sqrt3) bmax/theta + rcell; "
+    theta: float = opt(0.6, gt=0.0, le=2.0, doc="opening parameter: R_open = (2/sqrt3) bmax/theta + rcell; "
                        "smaller is more accurate", unit="1")
     n_emax: int = opt(16, ge=1, doc="max particles per leaf (published optimum 4-16; leaves hold "
                       "n_emax/2..n_emax)")

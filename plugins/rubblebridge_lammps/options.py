@@ -101,9 +101,9 @@ class LammpsRubbleOptions(LammpsCommonOptions):
     self-gravity field is re-evaluated.
     """
 
-    alpha: float = opt(1.0, ge=0.0, doc="Monaghan artificial viscosity alpha (linear term)")
-    beta: float = opt(2.0, ge=0.0, doc="Monaghan artificial viscosity beta (quadratic term)")
-    av_eta: float = opt(0.1, gt=0.0, doc="eta/h in the AV denominator r^2 + (eta h)^2")
+    alpha: float = opt(1.0, ge=0.0, le=10.0, doc="Monaghan artificial viscosity alpha (linear term)")
+    beta: float = opt(2.0, ge=0.0, le=20.0, doc="Monaghan artificial viscosity beta (quadratic term)")
+    av_eta: float = opt(0.1, gt=0.0, le=1.0, doc="eta/h in the AV denominator r^2 + (eta h)^2")
     gradient_correction: bool = opt(True, doc="corrected velocity gradient L M^-1 (MODEL.md §8); plain "
                                               "gradient where M is near-singular")
     dt_force: float = opt(0.25, ge=0.0, doc="acceleration criterion dt <= k sqrt(h/|a|) (0 = off)")

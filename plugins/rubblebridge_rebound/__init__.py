@@ -45,7 +45,7 @@ class ReboundOptions(Options):
         "kdtree", choices=("kdtree", "rebound"),
         doc="self-gravity: the kdtree backend (quadrupole, through REBOUND's additional_forces) or "
             "REBOUND's own monopole tree (opening_angle)")
-    theta: float = opt(0.6, gt=0.0, doc="opening parameter of the kdtree gravity (gravity = \"kdtree\")",
+    theta: float = opt(0.6, gt=0.0, le=2.0, doc="opening parameter of the kdtree gravity (gravity = \"kdtree\")",
                        unit="1")
     opening_angle: float = opt(0.5, gt=0.0, le=1.5, doc="Barnes-Hut opening angle of REBOUND's gravity tree "
                                "(gravity = \"rebound\")", unit="rad")
@@ -56,10 +56,10 @@ class ReboundOptions(Options):
                          doc="interval between settle checks and overlap projections", unit="t_ff")
     project_overlaps: bool = opt(False, doc="after every segment, push pebble pairs that sank deeper than "
                                            "project_above into each other apart (REBOUND issue #865)")
-    separation_rate: float = opt(0.02, ge=0.0, doc="REBOUND minimum_collision_velocity in units of 1/dt: "
+    separation_rate: float = opt(0.02, ge=0.0, le=10.0, doc="REBOUND minimum_collision_velocity in units of 1/dt: "
                                                "colliding pairs separate at least at rate * overlap / dt", unit="1")
-    project_above: float = opt(0.05, gt=0.0, doc="overlap / r_min that triggers the in-run push-apart", unit="1")
-    ke_over_pe_max: float | None = opt(None, gt=0.0,
+    project_above: float = opt(0.05, gt=0.0, le=1.0, doc="overlap / r_min that triggers the in-run push-apart", unit="1")
+    ke_over_pe_max: float | None = opt(None, gt=0.0, le=1.0,
                                        doc="settled: internal kinetic energy / |potential energy| below this; "
                                            "None: below rattle_factor x the pile's resting-contact rattle floor",
                                        unit="1")
@@ -76,7 +76,7 @@ class ReboundOptions(Options):
                               doc="fail early when no segment was quiet for this long while neither the kinetic "
                                   "energy nor the bulk speed falls any more (a pile that will not settle); 0: never",
                               unit="t_ff")
-    vmax_over_vesc_max: float = opt(0.05, gt=0.0,
+    vmax_over_vesc_max: float = opt(0.05, gt=0.0, le=10.0,
                                     doc="settled: no pebble moved (relative to the rigid motion of the pile) "
                                         "faster than this fraction of the escape speed over a segment", unit="1")
     moving_mass_max: float = opt(1e-4, ge=0.0, lt=0.1,
@@ -90,7 +90,7 @@ class ReboundOptions(Options):
     overlap_tolerance: float = opt(1e-3, gt=0.0, lt=0.5,
                                    doc="clean-up target: largest overlap / r_min", unit="1")
     cleanup_max_iter: int = opt(5000, ge=1, doc="maximum push-apart sweeps of the clean-up")
-    contact_gap: float = opt(0.01, ge=0.0, doc="surface gap / r_min below which two pebbles touch "
+    contact_gap: float = opt(0.01, ge=0.0, le=1.0, doc="surface gap / r_min below which two pebbles touch "
                                                "(coordination number, main cluster)", unit="1")
     escape_radius: float = opt(2.0, gt=1.0, doc="unbound pebbles beyond this many cloud radii from the "
                                                 "centre of mass are taken out of the integration", unit="R_cloud")

@@ -76,11 +76,11 @@ class ReboundReaccumulatorOptions(ReaccumulatorOptions):
     gravity: Literal["kdtree", "rebound"] = opt("kdtree", choices=("kdtree", "rebound"),
                                                 doc="self-gravity: the kdtree backend (through REBOUND's "
                                                     "additional_forces) or REBOUND's own tree")
-    theta: float = opt(0.6, gt=0.0, doc="opening parameter of the kdtree gravity", unit="1")
+    theta: float = opt(0.6, gt=0.0, le=2.0, doc="opening parameter of the kdtree gravity", unit="1")
     opening_angle: float = opt(0.5, gt=0.0, le=1.5, doc="opening angle of REBOUND's gravity tree "
                                                         "(gravity = \"rebound\")", unit="rad")
     softening: float = opt(0.1, ge=0.0, doc="Plummer softening length", unit="r_min")
-    separation_rate: float = opt(0.02, ge=0.0, doc="REBOUND minimum_collision_velocity in units of 1/dt",
+    separation_rate: float = opt(0.02, ge=0.0, le=10.0, doc="REBOUND minimum_collision_velocity in units of 1/dt",
                                  unit="1")
     dt_factor: float = opt(0.25, gt=0.0, le=0.5, doc="dt = dt_factor r_min / v_ref (two bodies close in by at most "
                                                       "2 dt_factor r_min per step)", unit="1")

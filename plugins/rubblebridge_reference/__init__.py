@@ -22,9 +22,9 @@ from rubblebridge.options import opt
 class ReferenceOptions(SolverOptions):
     """Options of the ``reference`` solver (plus t_end, n_snapshots, cfl, max_steps)."""
 
-    alpha: float = opt(1.0, ge=0.0, doc="Monaghan artificial viscosity alpha (linear term)")
-    beta: float = opt(2.0, ge=0.0, doc="Monaghan artificial viscosity beta (quadratic term)")
-    av_eta: float = opt(0.1, gt=0.0, doc="eta/h in the AV denominator r^2 + (eta h)^2")
+    alpha: float = opt(1.0, ge=0.0, le=10.0, doc="Monaghan artificial viscosity alpha (linear term)")
+    beta: float = opt(2.0, ge=0.0, le=20.0, doc="Monaghan artificial viscosity beta (quadratic term)")
+    av_eta: float = opt(0.1, gt=0.0, le=1.0, doc="eta/h in the AV denominator r^2 + (eta h)^2")
     gradient_correction: bool = opt(True, doc="corrected velocity gradient L M^-1 (MODEL.md §8); plain "
                                               "gradient where M is near-singular")
     integrator: str = opt("leapfrog", choices=("leapfrog", "rk2"),

@@ -50,7 +50,8 @@ class CampaignOptions(Options):
 
     vary: str = opt("impact.radius", doc="dotted run-file key varied between members "
                                           "(impact.radius m or impact.speed m/s)")
-    values: tuple[float, ...] = opt((), doc="one member per value (SI units of the varied key)")
+    values: tuple[float, ...] = opt((), scale_free=True,   # each member is checked as its varied key
+                                    doc="one member per value (SI units of the varied key)")
     processes: int = opt(1, ge=1, le=256, doc="members run at once, each in its own process")
     name: str = opt("", doc="campaign name (default: the campaign file's stem)")
     output_dir: str = opt("", doc="folder of the member archives (default runs/<name>, relative to the file)")

@@ -48,7 +48,7 @@ log = logging.getLogger("rubblebridge.analysis")
 class AnalysisOptions(Options):
     """Options of the ``[analysis]`` table."""
 
-    link_length_factor: float = opt(DEFAULT_LINK_FACTOR, gt=0.0, unit="dx",
+    link_length_factor: float = opt(DEFAULT_LINK_FACTOR, gt=0.0, le=3.0, unit="dx",
                                     doc="particles closer than this many lattice spacings (nearest-neighbour "
                                         "distance of the initial body, cubic and hcp) are linked; keep it "
                                         "between the first (1) and second (sqrt 2) neighbour shell")
