@@ -19,7 +19,7 @@ bridging bonds), damaged = D >= 1 or eroded, fragments of >= 10 particles.
         [--t-max S] [--dt-snap S] [--out DIR] [--replay] [--variant NAME:KEY=VALUE,KEY=VALUE]
 
 ``--replay`` reads the archive of an earlier call (same run file, --set and --out) instead of
-running; ``--variant`` keys are ConvergenceMonitor fields (window_fraction, damage_tol,
+running; ``--variant`` keys are ConvergenceMonitor fields (window_fraction, damage_tol, neck_tol,
 damage_step, horizon, tol, window_crossings; ``none`` switches a criterion off).
 
 The measured table (six runs of 15-20 m targets: where each rule stops, M_lr there and at 5 x)
@@ -87,7 +87,8 @@ def rule_kwargs(opts) -> dict:
                 damage_step=opts.converge_damage_step,
                 damage_tol=opts.converge_damage_tol if opts.converge_damage_tol > 0 else None,
                 window_fraction=opts.converge_window_fraction,
-                horizon=opts.converge_horizon if opts.converge_horizon > 1 else None)
+                horizon=opts.converge_horizon if opts.converge_horizon > 1 else None,
+                neck_tol=opts.converge_neck_tol if opts.converge_neck_tol > 0 else None)
 
 
 def parse_variant(text: str, base: dict) -> tuple[str, dict]:

@@ -282,6 +282,9 @@ class SolverOptions(Options):
                                       "its rigid-body motion; the speed exceeded by converge_tol of its mass) "
                                       "must not open the link slack (link factor - 1) dx before horizon x t "
                                       "(1: off)")
+    converge_neck_tol: float = opt(0.01, ge=0.0, lt=1.0,
+                                   doc="thinnest-bridge criterion: no particle of the largest remnant with "
+                                       "0 < D < 1 may alone hold more than this target mass fraction (0: off)")
 
 
 class SolverBackend(Backend):

@@ -109,4 +109,5 @@ def convergence_monitor(setup: ImpactSetup, options: SolverOptions) -> "Converge
         damage_step=options.converge_damage_step,
         damage_tol=options.converge_damage_tol if options.converge_damage_tol > 0 else None,
         window_fraction=options.converge_window_fraction,
-        horizon=options.converge_horizon if options.converge_horizon > 1 else None)
+        horizon=options.converge_horizon if options.converge_horizon > 1 else None,
+        neck_tol=options.converge_neck_tol if options.converge_neck_tol > 0 else None)

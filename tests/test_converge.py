@@ -292,3 +292,31 @@ def test_damage_growth_counts_the_largest_remnant_only():
     mon = ConvergenceMonitor(setup, window_s=1.0, tol=0.01)
     assert first_stop(mon, debris_history(setup, in_remnant=True)) is None
     assert "damage_growth" in mon.last_check["blocked_by"]
+
+
+def necked_body():
+    """Two 6 x 6 x 3 blocks of a cubic lattice (dx 1) joined by one particle: (2, 2, 3)."""
+    a = np.array([(x, y, z) for x in range(6) for y in range(6) for z in range(3)], float)
+    pos = np.vstack([a, a + [0, 0, 4], [[2.0, 2.0, 3.0]]])
+    return P.make_setup(pos, 1.0, OLIVINE, body_id=np.zeros(len(pos), np.int8), h=1.0)
+
+
+@pytest.mark.parametrize("neck_damage, neck_tol, stops", [
+    (0.3, 0.01, False),    # a cracking particle holds half the body: wait
+    (0.0, 0.01, True),     # an intact neck: no crack to grow
+    (0.3, None, True),     # criterion off: the rule as before
+    (0.3, 0.6, True),      # holds 49.8 % of the target, allowed up to 60 %
+])
+def test_rule_waits_while_a_damaged_particle_alone_holds_a_piece(neck_damage, neck_tol, stops):
+    setup = necked_body()
+    n = setup.body.n
+    d = np.zeros(n)
+    d[-1] = neck_damage
+    mon = ConvergenceMonitor(setup, window_s=1.0, tol=0.01, neck_tol=neck_tol)
+    snaps = [snap(setup, float(t), d) for t in np.arange(0.0, 10.25, 0.5)]
+    t = first_stop(mon, snaps)
+    assert (t is not None) == stops, mon.last_check
+    if neck_tol is not None:
+        assert mon.last_check["neck_fraction"] == pytest.approx(108 / n if neck_damage else 0.0)
+    if not stops:
+        assert mon.last_check["blocked_by"] == "thin_bridge"

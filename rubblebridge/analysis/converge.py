@@ -24,13 +24,20 @@ over [t0, t]
    A remnant that is two pieces drifting apart on a thread of intact particles moves at the
    drift speed (cm/s to m/s) until it splits, an intact one only by its ringing and settling
    (mm/s, decaying). The quantile, not the rms: a piece of 9 % of the remnant drifting at u has
-   an rms of only ~0.3 u.
+   an rms of only ~0.3 u;
+4. **no damaged neck** (the thinnest bridge): no particle of the largest remnant with
+   0 < D < 1 alone holds more than ``converge_neck_tol`` of the target mass, i.e. its failure
+   would cost the remnant more than that (:func:`rubblebridge.analysis.bridges.neck_masses`, the
+   articulation points of the remnant's link graph, checked at t). Measured on the quickstart
+   (20 m, 1 km/s, 2 threads): criteria 1-3 stopped it at 0.27 s (M_lr 0.673) while a piece of
+   2.6 % of the target hung on one particle with D = 0.28; that particle failed at 0.39 s and
+   M_lr stayed at 0.647 to 2.7 s (-3.9 % from the stop).
 
 ``t_end`` and ``max_steps`` stay as caps; the impact summary says why the run stopped
 (``stop_reason``: ``converged``, ``t_end``, ``max_steps``), since when the outcome had been
 converged (``converged_since_s`` = t0), and what the monitor saw at its last check:
-``converge_window_used_s``, ``converge_damage_growth_fraction``, ``converge_internal_speed_m_s``
-and ``converge_separation_m`` (the gap it would open by horizon x t, against
+``converge_window_used_s``, ``converge_damage_growth_fraction``, ``converge_internal_speed_m_s``,
+``converge_neck_fraction`` (the most a damaged neck holds) and ``converge_separation_m`` (the gap it would open by horizon x t, against
 ``converge_slack_m``), and ``converge_blocked_by`` (the criteria that failed, :data:`CRITERIA`;
 empty when converged). A run that hits ``t_end`` with ``blocked_by`` non-empty had not converged.
 
@@ -95,9 +102,9 @@ from .fragments import DEFAULT_LINK_FACTOR, BodyLinker
 RESOLVED_PARTICLES = 10
 #: the criteria off: the rule as it was before the damage, window-fraction and rigidity
 #: criteria (criterion 1 over converge_window crossings); for comparisons
-LEGACY = {"damage_tol": None, "window_fraction": 0.0, "horizon": None}
+LEGACY = {"damage_tol": None, "window_fraction": 0.0, "horizon": None, "neck_tol": None}
 #: names of the criteria in ``blocked_by``
-CRITERIA = ("window", "damaged_fraction", "m_lr", "fragments", "damage_growth", "remnant_motion")
+CRITERIA = ("window", "damaged_fraction", "m_lr", "fragments", "damage_growth", "remnant_motion", "thin_bridge")
 
 
 def rigid_residual_speed(position: np.ndarray, velocity: np.ndarray, mass: np.ndarray,
@@ -146,6 +153,8 @@ class ConvergenceMonitor:
     damage_tol: float | None = 1e-3
     window_fraction: float = 0.25
     horizon: float | None = 5.0
+    #: criterion 4: largest target mass fraction one damaged particle of the remnant may hold
+    neck_tol: float | None = 0.01
     #: the remnant's internal speed: "quantile" (the speed exceeded by a fraction tol of its
     #: mass) or "rms" (mass-weighted rms); for comparisons (benchmarks/stop_rule.py --variant)
     speed_measure: str = "quantile"
@@ -170,18 +179,21 @@ class ConvergenceMonitor:
         self.slack_m = max(self.link_length_factor - 1.0, 0.0) * self.linker.spacing_m
         #: time -> (target damage (float32, failed = 1), target particles in the largest remnant)
         self._damage: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        #: time -> the target mass fraction the heaviest damaged neck of the remnant holds
+        self._neck: dict[float, float] = {}
 
     @classmethod
     def for_setup(cls, setup: ImpactSetup, window_crossings: float, tol: float,
                   link_length_factor: float = DEFAULT_LINK_FACTOR, **criteria) -> "ConvergenceMonitor":
         """The monitor with its shortest window in sound-crossing times R_equiv / C1 of the
-        target; ``criteria``: damage_step, damage_tol, window_fraction, horizon (or ``**LEGACY``)."""
+        target; ``criteria``: damage_step, damage_tol, window_fraction, horizon, neck_tol (or ``**LEGACY``)."""
         return cls(setup, window_crossings * crossing_time(setup), tol, link_length_factor, **criteria)
 
     def reset(self) -> None:
         """Forget the history (a resumed stage feeds the archived snapshots again)."""
         self.history.clear()
         self._damage.clear()
+        self._neck.clear()
         self.converged_at_s = None
         self.last_check = {}
 
@@ -194,24 +206,36 @@ class ConvergenceMonitor:
         of the largest remnant m/s) of a snapshot."""
         return self._measure(snap)[0]
 
-    def _measure(self, snap: Snapshot) -> tuple[tuple[float, float, int, float], tuple[np.ndarray, np.ndarray]]:
+    def _measure(self, snap: Snapshot) -> tuple[tuple[float, float, int, float], tuple[np.ndarray, np.ndarray],
+                                                float]:
         d_field = np.asarray(snap.damage, float)
         dead = d_field >= 1.0
         if snap.eroded is not None:
             dead |= np.asarray(snap.eroded, bool)
         d_tgt = np.where(dead, 1.0, d_field)[self.target].astype(np.float32)
         damaged = float(self.m[self.target & dead].sum()) / self.m_target
-        fid = self.linker.label(snap.position, self.m, ~dead)
+        fid, links = self.linker.label_and_links(snap.position, self.m, ~dead)
         ok = fid >= 0
         if not ok.any():
-            return (damaged, 0.0, 0, 0.0), (d_tgt, np.zeros(d_tgt.size, bool))
+            return (damaged, 0.0, 0, 0.0), (d_tgt, np.zeros(d_tgt.size, bool)), 0.0
         fmass = np.bincount(fid[ok], weights=self.m[ok])
         count = np.bincount(fid[ok])
         lr = fid == 0
         v_int = rigid_residual_speed(np.asarray(snap.position)[lr], np.asarray(snap.velocity)[lr], self.m[lr],
                                      quantile=None if self.speed_measure == "rms" else 1.0 - self.tol)
+        neck = 0.0
+        if self.neck_tol is not None:
+            from .bridges import neck_masses
+
+            loc = np.full(lr.size, -1, np.int64)
+            loc[lr] = np.arange(int(lr.sum()))
+            inside = lr[links[:, 0]] & lr[links[:, 1]]
+            held = neck_masses(int(lr.sum()), loc[links[inside]], self.m[lr])
+            cracked = d_field[lr] > 0.0          # alive (D < 1) in the remnant, and cracking
+            if cracked.any():
+                neck = float(held[cracked].max()) / self.m_target
         return ((damaged, float(fmass[0]) / self.m_target, int(np.sum(count >= RESOLVED_PARTICLES)), v_int),
-                (d_tgt, lr[self.target]))
+                (d_tgt, lr[self.target]), neck)
 
     def __call__(self, snap: Snapshot | None) -> str | None:
         if snap is None:
@@ -220,9 +244,10 @@ class ConvergenceMonitor:
         # a resumed solver may emit again the snapshot it resumes from: it replaces the old entry
         while self.history and self.history[-1][0] >= t * (1 - 1e-12):
             self._damage.pop(self.history.pop()[0], None)
-        (d, mlr, nf, v_int), d_tgt = self._measure(snap)
+        (d, mlr, nf, v_int), d_tgt, neck = self._measure(snap)
         self.history.append((t, d, mlr, nf, v_int))
         self._damage[t] = d_tgt
+        self._neck[t] = neck
         why = self.check()
         return "converged" if why is None else None
 
@@ -240,6 +265,8 @@ class ConvergenceMonitor:
         t0, d0, m0, n0, _ = old[-1]
         for tk in [tk for tk in self._damage if tk < t0]:   # the window start only moves on
             del self._damage[tk]
+        for tk in [tk for tk in self._neck if tk < t]:
+            del self._neck[tk]
         window = [h for h in self.history if h[0] >= t0]
         failed = []
         if not all(abs(h[1] - d0) < self.tol for h in window):
@@ -269,6 +296,11 @@ class ConvergenceMonitor:
             info.update(internal_speed_m_s=v, separation_m=gap)
             if not gap < self.slack_m:
                 failed.append("remnant_motion")
+        if self.neck_tol is not None:
+            neck = self._neck.get(t, math.inf)
+            info["neck_fraction"] = neck
+            if not neck <= self.neck_tol:
+                failed.append("thin_bridge")
         info["blocked_by"] = ",".join(failed)
         if failed:
             return failed
@@ -283,6 +315,8 @@ class ConvergenceMonitor:
             out.update(converge_damage_step=self.damage_step, converge_damage_tol=self.damage_tol)
         if self.horizon is not None:
             out.update(converge_horizon=self.horizon, converge_slack_m=self.slack_m)
+        if self.neck_tol is not None:
+            out["converge_neck_tol"] = self.neck_tol
         if self.converged_at_s is not None:
             out["converged_since_s"] = self.converged_at_s
         if self.history:

@@ -261,6 +261,14 @@ def find_fragments(position: np.ndarray, h: np.ndarray, mass: np.ndarray, mask: 
     ``h``: the length scale (m, scalar or per particle) the factor multiplies (the contact
     rule); ``bonds``: bridging bonds of the initial body (:func:`initial_bonds`, same particle
     order), each kept while both ends are eligible and it is stretched by at most the factor."""
+    return fragments_and_links(position, h, mass, mask, link_length_factor=link_length_factor, bonds=bonds)[0]
+
+
+def fragments_and_links(position: np.ndarray, h: np.ndarray, mass: np.ndarray, mask: np.ndarray | None = None,
+                        *, link_length_factor: float = DEFAULT_LINK_FACTOR,
+                        bonds: InitialBonds | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`find_fragments` and the links it used: (fragment id (N,), pairs (P, 2) of particle
+    indices, contacts and held bonds)."""
     x = np.asarray(position, dtype=np.float64)
     n = x.shape[0]
     m = np.broadcast_to(np.asarray(mass, dtype=np.float64), (n,))
@@ -269,7 +277,7 @@ def find_fragments(position: np.ndarray, h: np.ndarray, mass: np.ndarray, mask: 
     idx = np.flatnonzero(mask)
     out = np.full(n, -1, np.int64)
     if idx.size == 0:
-        return out
+        return out, np.zeros((0, 2), np.int64)
     pairs = link_pairs(x[idx], h[idx], link_length_factor)
     if bonds is not None and bonds.n:
         if int(bonds.pairs.max()) >= n:
@@ -292,7 +300,7 @@ def find_fragments(position: np.ndarray, h: np.ndarray, mass: np.ndarray, mask: 
     rank = np.empty(k, np.int64)
     rank[order] = np.arange(k)
     out[idx] = rank[lab]
-    return out
+    return out, idx[np.asarray(pairs, np.int64).reshape(-1, 2)]
 
 
 @dataclass(frozen=True)
@@ -323,6 +331,12 @@ class BodyLinker:
         """Fragment id per particle of a later state (see :func:`find_fragments`)."""
         return find_fragments(position, self.spacing_m, mass, mask, link_length_factor=self.link_length_factor,
                               bonds=self.bonds)
+
+    def label_and_links(self, position: np.ndarray, mass: np.ndarray,
+                        mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(fragment id per particle, the links (P, 2) that joined them): :func:`fragments_and_links`."""
+        return fragments_and_links(position, self.spacing_m, mass, mask, link_length_factor=self.link_length_factor,
+                                   bonds=self.bonds)
 
 
 @dataclass(frozen=True)
