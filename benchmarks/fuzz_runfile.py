@@ -382,7 +382,7 @@ class Mutator:
     CEILING_KEYS = [("gravity", "theta"), ("aggregate", "ke_over_pe_max"), ("aggregate", "separation_rate"),
                     ("solver", "av_eta"), ("solver", "beta"), ("solver", "alpha"), ("material", "B"),
                     ("material", "mu_d"), ("material", "mu_i"), ("material", "Y_M"), ("material", "S1"),
-                    ("material", "gamma"), ("material", "eps_fc"), ("analysis", "link_length_factor"),
+                    ("material", "gamma"), ("material", "C1"), ("analysis", "link_length_factor"),
                     ("pebbles", "alpha"), ("pebbles", "r_max"), ("aggregate", "rattle_factor"),
                     ("aggregate", "project_above"), ("solver", "dt_force"), ("solver", "box_padding")]
 

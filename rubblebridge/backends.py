@@ -38,7 +38,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 ROLES = ("aggregator", "filler", "solver", "gravity", "reaccumulator")
 
-G_SI = 6.674e-11  # m^3 kg^-1 s^-2
+from .constants import G_SI  # noqa: E402,F401 (re-exported: m^3 kg^-1 s^-2)
 
 
 class Backend(abc.ABC):

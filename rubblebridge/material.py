@@ -143,7 +143,8 @@ class Material:
 PLAUSIBLE_MAX = {"rho0": (1e5, "kg/m^3"), "gamma": (10.0, ""), "C1": (1e5, "m/s"), "S1": (10.0, ""),
                  "shear_modulus": (1e13, "Pa"), "Y_i0": (1e13, "Pa"), "Y_M": (1e13, "Pa"), "Y_d0": (1e13, "Pa"),
                  "Y_d_lim": (1e13, "Pa"), "yield_stress": (1e13, "Pa"), "p_c": (1e13, "Pa"), "mu_i": (10.0, ""),
-                 "mu_d": (10.0, ""), "eps_fc": (10.0, ""), "B": (1e-3, "per Pa"), "eps_ero": (1e3, "")}
+                 "mu_d": (10.0, ""), "eps_fc": (1e30, ""), "B": (1e-3, "per Pa"), "eps_ero": (1e3, "")}
+#: (eps_fc up to 1e30: the verification problems switch Ivanov damage off with eps_fc = 1e30)
 
 #: the olivine proxy of MODEL.md §7 (Table 2.2 of the thesis) as written: the equations the
 #: verification problems check (no tensile failure criterion beyond Y -> 0 and Ivanov damage)

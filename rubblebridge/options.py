@@ -31,7 +31,7 @@ _MISSING = dataclasses.MISSING
 #: integers must fit a signed 64-bit integer (numpy, HDF5 and the engines store them so)
 INT_MIN, INT_MAX = -(2**63), 2**63 - 1
 #: speed of light, m/s
-C_LIGHT = 299_792_458.0
+from .constants import C_LIGHT  # noqa: E402 (re-exported)
 #: physical plausibility by unit: (low, high, text): a non-zero |value| must lie in [low, high)
 #: (checked for every option with that ``unit``, on top of its own range); a rubble pile is far
 #: larger than a micrometre and far smaller than 1e8 m

@@ -584,3 +584,69 @@ def test_export_runs_standalone_under_mpirun(tmp_path):
     assert np.abs(a.position - b.position).max() <= 1e-6 * np.abs(a.position).max()
     assert np.abs(a.plastic_strain - b.plastic_strain).max() <= 1e-6 * np.abs(a.plastic_strain).max()
     assert len(files) >= 6
+
+
+def ejecta_setup(speed: float = 300.0, ejecta_speed: float = 200.0):
+    """A small porous impact at 300 m/s plus three isolated particles flying off at 200 m/s from
+    8 dx out (slower than the body's fastest particle: they do not set the time step)."""
+    base = porous_impact(radius_dx=5.0, speed=speed)
+    b = base.body
+    extra = np.array([[8.0, 0.0, 0.0], [0.0, -8.0, 0.0], [0.0, 6.0, -6.0]])
+    v_extra = ejecta_speed * extra / np.linalg.norm(extra, axis=1)[:, None]
+    pos = np.vstack([b.position, extra])
+    vel = np.vstack([b.velocity, v_extra])
+    bid = np.r_[b.body_id, np.zeros(3, np.int8)]
+    return P.make_setup(pos, 1.0, OLIVINE, velocity=vel, body_id=bid, h=1.0)
+
+
+def test_far_field_ejecta_fly_on_ballistically_and_the_rest_is_unchanged(tmp_path):
+    """Isolated unbound particles beyond far_field radii leave LAMMPS and move on straight lines:
+    the same positions as when LAMMPS integrates them (nothing acts on an isolated particle
+    without gravity), the body unchanged to round-off (the same steps: the ejecta do not set the
+    time step; faster ones would, and the body's steps would lengthen), every particle in every
+    snapshot."""
+    setup = ejecta_setup()
+    opts = {"t_end": 10 * 5.0 / OLIVINE.C1, "n_snapshots": 5}
+    kept, rk = run("lammps-rubble", setup, {**opts, "far_field": 0.0}, tmp_path, tag="kept")
+    gone, rg = run("lammps-rubble", setup, {**opts, "far_field": 1.2}, tmp_path, tag="gone")
+    assert rk.summary["n_far_field"] == 0 and rg.summary["n_far_field"] == 3
+    assert rk.n_steps == rg.n_steps
+    n = setup.body.n
+    assert all(s.position.shape == (n, 3) for s in gone)
+    for a, b in zip(kept, gone):
+        assert a.time == pytest.approx(b.time, rel=1e-12)
+        np.testing.assert_allclose(b.position[-3:], a.position[-3:], rtol=1e-12)
+        np.testing.assert_array_equal(b.velocity[-3:], a.velocity[-3:])
+        d = rel_diffs(a, b)
+        assert d["position"] < 1e-13 and d["velocity"] < 1e-9 and d["damage"] < 1e-9, d
+    e_k = [rk.timeseries["e_kin_J"][-1], rg.timeseries["e_kin_J"][-1]]
+    assert e_k[1] == pytest.approx(e_k[0], rel=1e-9)    # the ejecta's kinetic energy is still counted
+
+
+def test_resume_with_far_field_ejecta_is_bitwise(tmp_path):
+    setup = ejecta_setup()
+    opts = {"t_end": 10 * 5.0 / OLIVINE.C1, "n_snapshots": 5, "far_field": 1.2, "restart_every": 1}
+    full, rfull = run("lammps-rubble", setup, opts, tmp_path, tag="full")
+    cls = rubblebridge.plugins.get_registry().get("solver", "lammps-rubble")
+    wd = tmp_path / "resumed"
+    first: list = []
+
+    class Stop(Exception):
+        pass
+
+    def sink(s):
+        first.append(s)
+        if len(first) == 4:
+            raise Stop
+
+    ctx = StageContext(workdir=wd, seed=0, resume=False, progress=False, log=logging.getLogger("t"),
+                       snapshot_sink=sink)
+    with pytest.raises(Stop):
+        cls(cls.Options.from_mapping(opts, where="solver")).run(setup, None, ctx)
+    rest: list = []
+    ctx = StageContext(workdir=wd, seed=0, resume=True, progress=False, log=logging.getLogger("t"),
+                       snapshot_sink=rest.append, last_snapshot=first[-1])
+    rres = cls(cls.Options.from_mapping(opts, where="solver")).run(setup, None, ctx)
+    assert rres.summary["n_far_field"] == rfull.summary["n_far_field"] == 3
+    for k in ("position", "velocity", "density", "energy", "damage"):
+        assert np.array_equal(getattr(rest[-1], k), getattr(full[-1], k)), k

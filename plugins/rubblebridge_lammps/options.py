@@ -108,6 +108,12 @@ class LammpsRubbleOptions(LammpsCommonOptions):
                                               "gradient where M is near-singular")
     dt_force: float = opt(0.25, ge=0.0, doc="acceleration criterion dt <= k sqrt(h/|a|) (0 = off)")
     erosion: bool = opt(True, doc="remove particles whose geometric strain exceeds the material's eps_ero")
+    far_field: float = opt(10.0, ge=0.0, le=1e4,
+                           doc="isolated, unbound particles farther than this many volume-equivalent target "
+                               "radii from the centre of mass leave LAMMPS at a snapshot and fly on "
+                               "ballistically (far_field.py: the box, its bins and the memory stop growing "
+                               "with the fastest ejecta); 0 = keep every particle in LAMMPS",
+                           unit="R_target")
     gravity_tolerance: float = opt(1e-3, gt=0.0, le=1.0,
                                    doc="held self-gravity: target mass-weighted rms error of the applied field "
                                        "(relative to the body's surface gravity G M / R^2); the intervals between "

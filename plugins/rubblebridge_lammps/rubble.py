@@ -73,12 +73,14 @@ from pathlib import Path
 import numpy as np
 
 from rubblebridge.backends import StageContext
+from rubblebridge.constants import G_SI
 from rubblebridge.errors import InputError, SolverError
 from rubblebridge.model import ImpactSetup, Material, Snapshot, SolverResult
 from rubblebridge.progress import SimTimeBar
 
 from . import _mpi, script
 from .engine import RESTART_STATE, Session, emit_snapshot, gather_by_tag, prepare_files, raise_gravity_error
+from .far_field import FarField, target_radius
 from .gravity import GravityCoupler, _threads
 from .options import LammpsRubbleOptions
 
@@ -661,6 +663,9 @@ class RubbleRunner:
         self.fallback_max = 0
         self._prior: dict[str, float] = {}
         self._wall0 = time.perf_counter()
+        G = float(getattr(getattr(gravity, "options", None), "G", G_SI))
+        self.far = FarField(self.n, options.far_field * target_radius(setup), 2.0 * float(setup.body.h.max()), G)
+        self._st_last: np.ndarray | None = None   # the last snapshot's frozen-state columns (rank 0)
 
     # -- fix access ------------------------------------------------------------------
     def vec(self, k: int) -> float:
@@ -715,6 +720,7 @@ class RubbleRunner:
             k = int(state["k"]) + 1
             self.series = {kk: list(v) for kk, v in state.get("series", {}).items()}
             self._prior = dict(state.get("counters", {}))
+            self.far.load(state.get("far_field", {}))
             if self.coupler is not None and state.get("gravity_schedule"):
                 self.coupler.set_schedule(state["gravity_schedule"])
             self.log.info("lammps-rubble: resuming from %s (t = %.6g s, step %d)", state["file"], state["time"],
@@ -742,6 +748,7 @@ class RubbleRunner:
                         final = self.snapshot()
                         last_step = s.step()
                         self._emit(final)
+                        self._leave(final)
                         self._write_restart(k)
                         why = _mpi.stop_reason(self.ctx, final)
                         if why:
@@ -780,6 +787,7 @@ class RubbleRunner:
                    "wall_run_s": wall_run, "n_ranks": self.size, "stop_reason": reason,
                    "particle_steps_per_s": self.n * nsteps / wall_part if wall_part > 0 else 0.0,
                    "n_eroded": int(final.eroded.sum()) if final is not None and final.eroded is not None else 0,
+                   "n_far_field": self.far.count,
                    "gradient_correction": bool(o.gradient_correction),
                    # fix rubble/sph writes the whole state into the restart: a resume is bit-identical
                    "resumed": self.resumed, "resumed_exact": True,
@@ -861,6 +869,32 @@ class RubbleRunner:
     def _emit(self, snap):
         emit_snapshot(self.ctx, self.size, self.rank, snap)
 
+    def _leave(self, snap: Snapshot | None) -> None:
+        """Far-field ejecta leave LAMMPS (far_field.py): chosen on rank 0 from the snapshot, deleted
+        everywhere (ids kept); the held gravity starts afresh without their mass."""
+        ids = np.zeros(0, np.int64)
+        if self.rank == 0 and snap is not None:
+            present = ~self.far.gone
+            ids = self.far.choose(snap.time, snap.position, snap.velocity, self.setup.body.mass, present)
+            if ids.size:
+                self.far.take(ids, snap.time, snap.position, snap.velocity, self._st_last)
+        if c := _mpi.comm():
+            if self.size > 1:
+                ids = c.bcast(ids, root=0)
+                if self.rank != 0 and ids.size:
+                    self.far.gone[ids] = True
+        if ids.size == 0:
+            return
+        for i in range(0, ids.size, 500):
+            self.s.cmd("group rb_far id " + " ".join(str(int(t) + 1) for t in ids[i:i + 500]))
+        self.s.cmd("delete_atoms group rb_far compress no")
+        self.s.cmd("group rb_far delete")
+        if self.coupler is not None:
+            self.coupler.restart()
+            self.gravity.reset()
+        self.log.info("lammps-rubble: %d far-field particles left LAMMPS at t = %.6g s (%d in all)", ids.size,
+                      snap.time if snap is not None else float("nan"), self.far.count)
+
     def _write_restart(self, k: int) -> None:
         every = self.o.restart_every
         if every and k % every:
@@ -869,7 +903,7 @@ class RubbleRunner:
         self.s.cmd(f"write_restart {self._rank0_workdir / name}")
         if self.rank == 0:   # counters and observables up to the restart (a resume adds its own set-up)
             st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(), "series": self.series,
-                  "counters": self._counters(),
+                  "counters": self._counters(), "far_field": self.far.to_json(),
                   "gravity_schedule": None if self.coupler is None else self.coupler.schedule()}
             tmp = self.workdir / (RESTART_STATE + ".tmp")
             tmp.write_text(json.dumps(st))
@@ -913,10 +947,15 @@ class RubbleRunner:
         if g is None:
             return None
         present = g["present"]
-        if not present.all():
-            raise SolverError(f"lammps-rubble: {int((~present).sum())} atoms lost at step {step} "
+        lost = ~present & ~self.far.gone
+        if lost.any():
+            raise SolverError(f"lammps-rubble: {int(lost.sum())} atoms lost at step {step} "
                               "(left the box: raise box_padding)", step=step)
         pos, vel = g["x"], g["v"]
+        self.far.fill(t, pos, vel, g["st"], present)   # the far-field ejecta, on their straight lines
+        self._st_last = g["st"]
+        if acc is not None and self.far.count:
+            acc = np.where(self.far.gone[:, None], 0.0, acc)
         if not (np.isfinite(pos).all() and np.isfinite(vel).all() and np.isfinite(g["st"]).all()):
             bad = int(np.flatnonzero(~(np.isfinite(pos).all(1) & np.isfinite(vel).all(1)
                                        & np.isfinite(g["st"]).all(1)))[0])
