@@ -74,14 +74,13 @@ import numpy as np
 
 from .errors import ArchiveError, InputError
 from .h5util import (_check_group, _fsync_dir, _fsync_file, _is_scalar, _jsonable, _one_line, _plain, _seal_group,
-                     read_object, write_object)
+                     has_hdf5_signature, read_object, write_object)
 from .runfile import STAGES  # the pipeline's stages, in order
 from .trajectory import POSITION_SCALE, POSITION_UNIT, TRAJECTORY_STAGE, TrajectoryMixin  # noqa: F401 (re-exported)
 
 log = logging.getLogger("rubblebridge.archive")
 
 FORMAT = "rubblebridge-archive-2"
-_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 #: root attribute (covered by the root's checksum): JSON list of the pipeline stages under /stages
 STRUCTURE = "__stages__"
 
@@ -131,19 +130,7 @@ class Archive(TrajectoryMixin):
     def has_hdf5_signature(self) -> bool:
         """True when the file starts like an HDF5 file (signature at offset 0, 512, 1024, ...):
         a file that does and still cannot be opened is a damaged archive, not a wrong file."""
-        try:
-            with open(self.path, "rb") as fh:
-                off = 0
-                while True:
-                    fh.seek(off)
-                    head = fh.read(8)
-                    if len(head) < 8:
-                        return False
-                    if head == _HDF5_SIGNATURE:
-                        return True
-                    off = 512 if off == 0 else off * 2
-        except OSError:
-            return False
+        return has_hdf5_signature(self.path)
 
     @contextlib.contextmanager
     def transaction(self) -> Iterator[h5py.File]:

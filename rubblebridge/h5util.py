@@ -16,6 +16,25 @@ import numpy as np
 
 from .errors import ArchiveError
 
+HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def has_hdf5_signature(path: str | os.PathLike) -> bool:
+    """True when the file starts like an HDF5 file (the signature at offset 0, 512, 1024, ...)."""
+    try:
+        with open(path, "rb") as fh:
+            off = 0
+            while True:
+                fh.seek(off)
+                head = fh.read(8)
+                if len(head) < 8:
+                    return False
+                if head == HDF5_SIGNATURE:
+                    return True
+                off = 512 if off == 0 else off * 2
+    except OSError:
+        return False
+
 CRC, MEMBERS, ROW_CRC, ROW_DATA_CRC = "__crc32__", "__members__", "__row_crc32__", "__data_crc32__"
 
 

@@ -241,9 +241,9 @@ def check_archive_path(path: str | Path, key: str = "output.path") -> None:
         if parent is not None and not parent.is_dir():
             raise InputError(f"{key} = {shown}: {show(str(parent))} is a file, not a folder")
         if out.exists():   # what `run` would refuse when it opens the archive
-            from .archive import Archive
+            from .h5util import has_hdf5_signature
 
-            if not Archive(out).has_hdf5_signature():
+            if not has_hdf5_signature(out):
                 raise InputError(f"{key} = {shown}: an existing file that is not a run archive (HDF5); "
                                  "name a new file or an archive to resume")
     except OSError as e:

@@ -211,7 +211,10 @@ class TrajectoryMixin(TrajectoryReader):
             return
         with self.transaction() as f:
             packed = self._pack(f)
-        if packed:
+            # a run killed after committing the packed file but before removing the folder left it
+            stale = "particles/trajectory" in f and \
+                _plain(f["particles/trajectory"].attrs.get("layout", "")) != "live"
+        if packed or (stale and self.snapshot_dir.exists()):
             self._remove_live()
 
     def _pack(self, f: h5py.File) -> bool:
