@@ -23,7 +23,8 @@ def cmd(out, *extra):
 t0 = time.time(); ref = root / "ref.h5md"
 subprocess.run(cmd(ref), check=True, capture_output=True); t_full = time.time() - t0
 R = Archive(ref).summaries(); A = Archive(ref); Rlast = A.snapshot(-1); R_obs = A.timeseries()
-SKIP = ("wall", "_s_per", "gravity_callback_s", "gravity_backend_s", "gravity_share", "figures_dir", "particle_steps_per_s",
+SKIP = ("wall", "_s_per", "gravity_callback_s", "gravity_backend_s", "gravity_near_s", "gravity_share", "figures_dir",
+        "particle_steps_per_s",
         "resumed", "complete")
 def comparable(s):
     return {f"{st}.{k}": v for st, d in s.items() for k, v in d.items() if not any(x in k for x in SKIP)}

@@ -206,8 +206,10 @@ def handoff(initial: Body, final: Snapshot, *, fragment_id: np.ndarray | None = 
 
 def contacts(x: np.ndarray, r: np.ndarray, gap: float = 0.0) -> np.ndarray:
     """Pairs (K,2), i < j, of spheres whose surfaces are closer than ``gap`` m (or overlap).
-    Efficient for broad size distributions: large spheres (r > 4 x median) are searched one
-    by one, the rest by one fixed-radius pair search."""
+    Efficient for broad size distributions: large spheres (r > 1.5 x median: the fragments
+    among the free particles) are searched one by one, the rest by one fixed-radius pair search
+    (with a 4 x median threshold the 30 m body's hand-off searched ~2e6 pairs of 8254 bodies per
+    call: 0.55 s)."""
     from scipy.spatial import cKDTree
 
     x = np.ascontiguousarray(x, float)
@@ -216,7 +218,7 @@ def contacts(x: np.ndarray, r: np.ndarray, gap: float = 0.0) -> np.ndarray:
     if n < 2:
         return np.zeros((0, 2), np.int64)
     tree = cKDTree(x)
-    big = r > 4.0 * float(np.median(r))
+    big = r > 1.5 * float(np.median(r))   # every fragment above the free particles: its own query
     rs = float(r[~big].max()) if (~big).any() else 0.0
     out = []
     if (~big).sum() >= 2:
@@ -224,13 +226,24 @@ def contacts(x: np.ndarray, r: np.ndarray, gap: float = 0.0) -> np.ndarray:
         if p.size:
             p = p[~big[p[:, 0]] & ~big[p[:, 1]]]
             out.append(p)
-    for i in np.flatnonzero(big):
-        js = np.asarray(tree.query_ball_point(x[i], r[i] + float(r.max()) + gap), np.int64)
-        js = js[(js != i) & (~big[js] | (js > i))]
+    bi = np.flatnonzero(big)
+    for i in bi:   # a large sphere against the small ones: within r_i + (largest small radius)
+        js = np.asarray(tree.query_ball_point(x[i], r[i] + rs + gap), np.int64)
+        js = js[~big[js]]
         out.append(np.stack([np.minimum(i, js), np.maximum(i, js)], 1))
+    if bi.size >= 2:   # the large ones among themselves
+        btree = cKDTree(x[bi])
+        rb = float(r[bi].max())
+        for i in bi:
+            js = bi[np.asarray(btree.query_ball_point(x[i], r[i] + rb + gap), np.int64)]
+            js = js[js > i]
+            out.append(np.stack([np.full(js.size, i), js], 1))
     if not out:
         return np.zeros((0, 2), np.int64)
-    p = np.unique(np.concatenate(out).astype(np.int64), axis=0) if len(out) > 1 else out[0].astype(np.int64)
+    p = np.concatenate(out).astype(np.int64)
+    if len(out) > 1:   # each pair once (a 1-D key: np.unique over rows is far slower)
+        key = np.unique(p[:, 0] * n + p[:, 1])
+        p = np.stack([key // n, key % n], 1)
     d = np.linalg.norm(x[p[:, 0]] - x[p[:, 1]], axis=1)
     return p[d < r[p[:, 0]] + r[p[:, 1]] + gap]
 
@@ -258,12 +271,21 @@ def clusters_by_mass(m: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.nda
     return rank[lab], cm[order]
 
 
+#: mass ratio above which an overlapping pair is resolved in one step: the light body is put on
+#: the heavy one's surface (the heavy one takes the reaction that keeps the centre of mass)
+DOMINANT_MASS_RATIO = 100.0
+
+
 def push_apart(x: np.ndarray, r: np.ndarray, m: np.ndarray, tol: float, max_iter: int = 2000
                ) -> tuple[np.ndarray, int, float, float]:
     """Remove overlaps (Jacobi sweeps, as :func:`rubblebridge.packing.push_apart`: each
     overlapping pair moves apart along its line of centres, split inversely to mass, pushes
-    averaged by 1/sqrt(count)) with the broad-size pair search of :func:`contacts`.
-    Velocities untouched. Returns (positions, sweeps, final max overlap m, initial max overlap m)."""
+    averaged by 1/sqrt(count)) with the broad-size pair search of :func:`contacts`. A pair whose
+    masses differ by more than DOMINANT_MASS_RATIO is resolved in one step instead: the free
+    particles lying inside a fragment's volume-equivalent sphere at a hand-off (up to 24 small
+    radii deep on the 30 m body's remnant) otherwise took ~1 sweep per tenth of a radius, 2000
+    sweeps of 0.6 s. Velocities untouched. Returns (positions, sweeps, final max overlap m,
+    initial max overlap m)."""
     x = np.array(x, float, copy=True)
     first = None
     worst = 0.0
@@ -287,11 +309,17 @@ def push_apart(x: np.ndarray, r: np.ndarray, m: np.ndarray, tol: float, max_iter
             nrm[zero] = np.array([1.0, 0.0, 0.0])
         wi = m[j] / (m[i] + m[j])
         s = ov + 0.25 * tol
+        dom = (m[i] > DOMINANT_MASS_RATIO * m[j]) | (m[j] > DOMINANT_MASS_RATIO * m[i])
         disp = np.zeros_like(x)
-        np.add.at(disp, i, nrm * (s * wi)[:, None])
-        np.add.at(disp, j, -nrm * (s * (1.0 - wi))[:, None])
-        cnt = np.bincount(np.concatenate([i, j]), minlength=x.shape[0])
-        x += disp / np.maximum(cnt, 1)[:, None] ** 0.5
+        nd = ~dom
+        np.add.at(disp, i[nd], nrm[nd] * (s[nd] * wi[nd])[:, None])
+        np.add.at(disp, j[nd], -nrm[nd] * (s[nd] * (1.0 - wi[nd]))[:, None])
+        cnt = np.bincount(np.concatenate([i[nd], j[nd]]), minlength=x.shape[0])
+        disp /= np.maximum(cnt, 1)[:, None] ** 0.5
+        if dom.any():   # the full push on the light one, the reaction on the heavy one
+            np.add.at(disp, i[dom], nrm[dom] * (s[dom] * wi[dom])[:, None])
+            np.add.at(disp, j[dom], -nrm[dom] * (s[dom] * (1.0 - wi[dom]))[:, None])
+        x += disp
     return x, max_iter, worst, first if first is not None else 0.0
 
 

@@ -477,6 +477,32 @@ def test_interval_plan_from_measured_rates():
     assert g.interval == 20   # at most 2x the age measured, whatever the last interval
 
 
+def killed_and_resumed(setup, opts: dict, tmp_path: Path, gravity, after: int):
+    """A lammps-rubble run "killed" once ``after`` snapshots were emitted, then resumed from its
+    restart in the same workdir: (the resumed part's snapshots, its SolverResult). ``gravity``:
+    a factory (each part gets a fresh backend, as a new process would)."""
+    cls = rubblebridge.plugins.get_registry().get("solver", "lammps-rubble")
+    wd = tmp_path / "resumed"
+    first: list = []
+
+    class Stop(Exception):
+        pass
+
+    def sink(s):
+        first.append(s)
+        if len(first) == after:
+            raise Stop
+
+    ctx = StageContext(workdir=wd, seed=0, resume=False, progress=False, log=logging.getLogger("t"),
+                       snapshot_sink=sink)
+    with pytest.raises(Stop):
+        cls(cls.Options.from_mapping(opts, where="solver")).run(setup, gravity(), ctx)
+    rest: list = []
+    ctx = StageContext(workdir=wd, seed=0, resume=True, progress=False, log=logging.getLogger("t"),
+                       snapshot_sink=rest.append, last_snapshot=first[-1])
+    return rest, cls(cls.Options.from_mapping(opts, where="solver")).run(setup, gravity(), ctx)
+
+
 def test_resume_reproduces_bitwise(tmp_path):
     """A run with tree gravity interrupted after a snapshot and resumed from its LAMMPS restart
     (the fix writes the whole material state) ends bit-identical to the uninterrupted run, and
@@ -488,26 +514,7 @@ def test_resume_reproduces_bitwise(tmp_path):
         return rubblebridge.backend("gravity", "kdtree", t_ramp=0.0)
 
     full, rfull = run("lammps-rubble", setup, opts, tmp_path, grav(), tag="full")
-    cls = rubblebridge.plugins.get_registry().get("solver", "lammps-rubble")
-    wd = tmp_path / "resumed"
-    first: list = []
-
-    class Stop(Exception):
-        pass
-
-    def sink(s):
-        first.append(s)
-        if len(first) == 3:   # initial + 2 snapshots, then "killed"
-            raise Stop
-
-    ctx = StageContext(workdir=wd, seed=0, resume=False, progress=False, log=logging.getLogger("t"),
-                       snapshot_sink=sink)
-    with pytest.raises(Stop):
-        cls(cls.Options.from_mapping(opts, where="solver")).run(setup, grav(), ctx)
-    rest: list = []
-    ctx = StageContext(workdir=wd, seed=0, resume=True, progress=False, log=logging.getLogger("t"),
-                       snapshot_sink=rest.append, last_snapshot=first[-1])
-    rres = cls(cls.Options.from_mapping(opts, where="solver")).run(setup, grav(), ctx)
+    rest, rres = killed_and_resumed(setup, opts, tmp_path, grav, after=3)   # initial + 2 snapshots
     assert rest[-1].step == full[-1].step
     assert rres.summary["resumed"] and rres.summary["resumed_exact"]
     # every counter counts the whole run, not only the resumed part (wall times aside)
@@ -627,26 +634,7 @@ def test_resume_with_far_field_ejecta_is_bitwise(tmp_path):
     setup = ejecta_setup()
     opts = {"t_end": 10 * 5.0 / OLIVINE.C1, "n_snapshots": 5, "far_field": 1.2, "restart_every": 1}
     full, rfull = run("lammps-rubble", setup, opts, tmp_path, tag="full")
-    cls = rubblebridge.plugins.get_registry().get("solver", "lammps-rubble")
-    wd = tmp_path / "resumed"
-    first: list = []
-
-    class Stop(Exception):
-        pass
-
-    def sink(s):
-        first.append(s)
-        if len(first) == 4:
-            raise Stop
-
-    ctx = StageContext(workdir=wd, seed=0, resume=False, progress=False, log=logging.getLogger("t"),
-                       snapshot_sink=sink)
-    with pytest.raises(Stop):
-        cls(cls.Options.from_mapping(opts, where="solver")).run(setup, None, ctx)
-    rest: list = []
-    ctx = StageContext(workdir=wd, seed=0, resume=True, progress=False, log=logging.getLogger("t"),
-                       snapshot_sink=rest.append, last_snapshot=first[-1])
-    rres = cls(cls.Options.from_mapping(opts, where="solver")).run(setup, None, ctx)
+    rest, rres = killed_and_resumed(setup, opts, tmp_path, lambda: None, after=4)
     assert rres.summary["n_far_field"] == rfull.summary["n_far_field"] == 3
     for k in ("position", "velocity", "density", "energy", "damage"):
         assert np.array_equal(getattr(rest[-1], k), getattr(full[-1], k)), k

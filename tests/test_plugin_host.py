@@ -273,26 +273,17 @@ def test_escape_diagnostic_gravity_is_the_default_else_the_exact_sum(monkeypatch
         runfile.check(runfile.parse(data, base_dir=ROOT / "inputs"))
 
 
-class HelloFormat:
-    @rubblebridge.hookimpl
-    def rubblebridge_add_commands(self, commands):
-        commands.add_export("hello", _configure_hello, _main_hello, help="a test export format")
-
-
-class XdmfAgain:
-    @rubblebridge.hookimpl
-    def rubblebridge_add_commands(self, commands):
-        commands.add_export("xdmf", _configure_hello, _main_hello)
-
-
-class TwoHelloFormats:
-    @rubblebridge.hookimpl
-    def rubblebridge_add_commands(self, commands):
-        commands.add_export("hello", _configure_hello, _main_hello)
+def export_plugin(fmt: str):
+    """An in-process plugin adding the export format ``fmt`` (the hello command's parser and main)."""
+    class ExportPlugin:
+        @rubblebridge.hookimpl
+        def rubblebridge_add_commands(self, commands):
+            commands.add_export(fmt, _configure_hello, _main_hello, help="a test export format")
+    return ExportPlugin()
 
 
 def test_a_plugin_adds_an_export_format(registry_with, capsys):
-    registry_with(HelloFormat())
+    registry_with(export_plugin("hello"))
     assert cli.main(["export", "hello", "world", "--times", "2"]) == 0
     assert capsys.readouterr().out.strip() == "hello world hello world"
     assert cli.main(["export", "hello", "x", "--times", "0"]) == 2
@@ -303,14 +294,10 @@ def test_a_plugin_adds_an_export_format(registry_with, capsys):
 
 
 def test_an_export_format_taken_twice_names_both(registry_with):
-    reg = registry_with(XdmfAgain())
+    reg = registry_with(export_plugin("xdmf"))
     with pytest.raises(PluginError, match="export format 'xdmf' is a rubblebridge format already"):
         cli.build_parser(reg)
     with pytest.raises(PluginError, match="export format 'hello' registered twice"):
-        build_registry(extra_plugins=[HelloFormat(), TwoHelloFormats()])
+        build_registry(extra_plugins=[export_plugin("hello"), export_plugin("hello")])
     with pytest.raises(PluginError, match="export format name 'Bad': must be"):
-        class Bad:
-            @rubblebridge.hookimpl
-            def rubblebridge_add_commands(self, commands):
-                commands.add_export("Bad", _configure_hello, _main_hello)
-        build_registry(extra_plugins=[Bad()])
+        build_registry(extra_plugins=[export_plugin("Bad")])

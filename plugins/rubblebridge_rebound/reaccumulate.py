@@ -318,7 +318,7 @@ def run_reaccumulation(ho, opts, ctx):
 
     with tqdm(total=opts.t_ff_multiple, initial=sim.t / t_ff, desc="reaccumulate (rebound)",
               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.1f} t_ff [{elapsed}<{remaining}]",
-              disable=not ctx.progress, leave=False) as bar:
+              smoothing=0.0, disable=not ctx.progress, leave=False) as bar:   # ETA from the mean rate
         while True:
             t = float(sim.t)
             if t >= next_ckpt * (1.0 - 1e-12) and t < t_end * (1.0 - 1e-12):
