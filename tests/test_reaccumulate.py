@@ -334,3 +334,24 @@ def test_merging_pairs_each_body_at_most_once_per_segment():
     assert got.tolist() == [[1, 2]]
     got = _matching(np.array([[0, 1], [2, 3]]), m)
     assert sorted(got.tolist()) == [[0, 1], [2, 3]]
+
+
+def test_push_apart_lifts_free_particles_out_of_a_fragment_sphere_in_few_sweeps():
+    """A hand-off's fragment sphere holding free particles deep inside it (as the 30 m body's
+    remnant did, 24 radii deep): the light ones go to its surface in one step each (the heavy one
+    takes only their reaction), no overlap is left, and it takes tens of sweeps, not thousands."""
+    from rubblebridge.reaccumulate import contacts, push_apart
+
+    rng = np.random.default_rng(4)
+    n = 400
+    x = np.vstack([[0.0, 0.0, 0.0], rng.uniform(-15, 15, (n, 3))])
+    r = np.r_[20.0, np.full(n, 0.9)]
+    m = 3000.0 * 4.0 / 3.0 * np.pi * r**3
+    xn, sweeps, after, before = push_apart(x, r, m, 0.01 * 0.9, max_iter=2000)
+    assert before > 10 * 0.9 and after <= 0.01 * 0.9
+    assert sweeps < 200, sweeps
+    p = contacts(xn, r, 0.0)
+    d = np.linalg.norm(xn[p[:, 0]] - xn[p[:, 1]], axis=1)
+    assert (r[p[:, 0]] + r[p[:, 1]] - d).max(initial=0.0) <= 0.01 * 0.9 * (1 + 1e-9)
+    assert np.linalg.norm(xn[0] - x[0]) < 1.0        # 400 x 9e-5 of its mass, moved ~10 m each
+    assert np.linalg.norm(xn[1:] - xn[0], axis=1).min() >= 20.9 - 0.01   # every free particle outside it
