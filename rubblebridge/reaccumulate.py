@@ -271,21 +271,15 @@ def clusters_by_mass(m: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.nda
     return rank[lab], cm[order]
 
 
-#: mass ratio above which an overlapping pair is resolved in one step: the light body is put on
-#: the heavy one's surface (the heavy one takes the reaction that keeps the centre of mass)
-DOMINANT_MASS_RATIO = 100.0
-
-
 def push_apart(x: np.ndarray, r: np.ndarray, m: np.ndarray, tol: float, max_iter: int = 2000
                ) -> tuple[np.ndarray, int, float, float]:
     """Remove overlaps (Jacobi sweeps, as :func:`rubblebridge.packing.push_apart`: each
     overlapping pair moves apart along its line of centres, split inversely to mass, pushes
-    averaged by 1/sqrt(count)) with the broad-size pair search of :func:`contacts`. A pair whose
-    masses differ by more than DOMINANT_MASS_RATIO is resolved in one step instead: the free
-    particles lying inside a fragment's volume-equivalent sphere at a hand-off (up to 24 small
-    radii deep on the 30 m body's remnant) otherwise took ~1 sweep per tenth of a radius, 2000
-    sweeps of 0.6 s. Velocities untouched. Returns (positions, sweeps, final max overlap m,
-    initial max overlap m)."""
+    averaged by 1/sqrt(count)) with the broad-size pair search of :func:`contacts`.
+    Velocities untouched. Returns (positions, sweeps, final max overlap m, initial max overlap m).
+    The 30 m body's hand-off (8254 bodies, free particles up to 24 radii deep inside the
+    remnant's sphere): 840 sweeps, 11 s (the pair search was 0.55 s a sweep before it searched
+    the fragments one by one)."""
     x = np.array(x, float, copy=True)
     first = None
     worst = 0.0
@@ -309,17 +303,11 @@ def push_apart(x: np.ndarray, r: np.ndarray, m: np.ndarray, tol: float, max_iter
             nrm[zero] = np.array([1.0, 0.0, 0.0])
         wi = m[j] / (m[i] + m[j])
         s = ov + 0.25 * tol
-        dom = (m[i] > DOMINANT_MASS_RATIO * m[j]) | (m[j] > DOMINANT_MASS_RATIO * m[i])
         disp = np.zeros_like(x)
-        nd = ~dom
-        np.add.at(disp, i[nd], nrm[nd] * (s[nd] * wi[nd])[:, None])
-        np.add.at(disp, j[nd], -nrm[nd] * (s[nd] * (1.0 - wi[nd]))[:, None])
-        cnt = np.bincount(np.concatenate([i[nd], j[nd]]), minlength=x.shape[0])
-        disp /= np.maximum(cnt, 1)[:, None] ** 0.5
-        if dom.any():   # the full push on the light one, the reaction on the heavy one
-            np.add.at(disp, i[dom], nrm[dom] * (s[dom] * wi[dom])[:, None])
-            np.add.at(disp, j[dom], -nrm[dom] * (s[dom] * (1.0 - wi[dom]))[:, None])
-        x += disp
+        np.add.at(disp, i, nrm * (s * wi)[:, None])
+        np.add.at(disp, j, -nrm * (s * (1.0 - wi))[:, None])
+        cnt = np.bincount(np.concatenate([i, j]), minlength=x.shape[0])
+        x += disp / np.maximum(cnt, 1)[:, None] ** 0.5
     return x, max_iter, worst, first if first is not None else 0.0
 
 

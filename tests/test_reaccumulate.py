@@ -336,22 +336,26 @@ def test_merging_pairs_each_body_at_most_once_per_segment():
     assert sorted(got.tolist()) == [[0, 1], [2, 3]]
 
 
-def test_push_apart_lifts_free_particles_out_of_a_fragment_sphere_in_few_sweeps():
-    """A hand-off's fragment sphere holding free particles deep inside it (as the 30 m body's
-    remnant did, 24 radii deep): the light ones go to its surface in one step each (the heavy one
-    takes only their reaction), no overlap is left, and it takes tens of sweeps, not thousands."""
+def test_contacts_find_every_pair_of_a_fragment_sphere_and_free_particles():
+    """A hand-off's fragment sphere with free particles inside and around it, and fragments of
+    a few sizes: contacts() (each sphere above 1.5 x the median radius searched on its own)
+    returns exactly the overlapping pairs of a brute-force check, before and after push-apart."""
     from rubblebridge.reaccumulate import contacts, push_apart
 
     rng = np.random.default_rng(4)
     n = 400
-    x = np.vstack([[0.0, 0.0, 0.0], rng.uniform(-15, 15, (n, 3))])
-    r = np.r_[20.0, np.full(n, 0.9)]
+    x = np.vstack([[0.0, 0.0, 0.0], [25.0, 0.0, 0.0], rng.uniform(-30, 30, (n, 3))])
+    r = np.r_[20.0, 3.0, rng.choice([0.9, 0.9, 0.9, 1.6, 2.4], n)]
     m = 3000.0 * 4.0 / 3.0 * np.pi * r**3
+
+    def brute(x):
+        d = np.linalg.norm(x[:, None] - x[None], axis=2)
+        i, j = np.nonzero(np.triu(d < r[:, None] + r[None], 1))
+        return {(int(a), int(b)) for a, b in zip(i, j)}
+
+    got = {tuple(map(int, p)) for p in contacts(x, r, 0.0)}
+    assert got == brute(x) and len(got) > 100
     xn, sweeps, after, before = push_apart(x, r, m, 0.01 * 0.9, max_iter=2000)
     assert before > 10 * 0.9 and after <= 0.01 * 0.9
-    assert sweeps < 200, sweeps
-    p = contacts(xn, r, 0.0)
-    d = np.linalg.norm(xn[p[:, 0]] - xn[p[:, 1]], axis=1)
-    assert (r[p[:, 0]] + r[p[:, 1]] - d).max(initial=0.0) <= 0.01 * 0.9 * (1 + 1e-9)
-    assert np.linalg.norm(xn[0] - x[0]) < 1.0        # 400 x 9e-5 of its mass, moved ~10 m each
-    assert np.linalg.norm(xn[1:] - xn[0], axis=1).min() >= 20.9 - 0.01   # every free particle outside it
+    d = np.linalg.norm(xn[:, None] - xn[None], axis=2) + np.eye(len(r)) * 1e9
+    assert (r[:, None] + r[None] - d).max() <= 0.01 * 0.9 * (1 + 1e-9)   # no overlap left (brute force)
