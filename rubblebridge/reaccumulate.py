@@ -206,10 +206,8 @@ def handoff(initial: Body, final: Snapshot, *, fragment_id: np.ndarray | None = 
 
 def contacts(x: np.ndarray, r: np.ndarray, gap: float = 0.0) -> np.ndarray:
     """Pairs (K,2), i < j, of spheres whose surfaces are closer than ``gap`` m (or overlap).
-    Efficient for broad size distributions: large spheres (r > 1.5 x median: the fragments
-    among the free particles) are searched one by one, the rest by one fixed-radius pair search
-    (with a 4 x median threshold the 30 m body's hand-off searched ~2e6 pairs of 8254 bodies per
-    call: 0.55 s)."""
+    Broad sizes: spheres above 1.5 x the median radius (fragments) are searched one by one, the
+    rest by one fixed-radius search (at 4 x median the 30 m hand-off took 0.55 s a call)."""
     from scipy.spatial import cKDTree
 
     x = np.ascontiguousarray(x, float)
