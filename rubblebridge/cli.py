@@ -38,10 +38,7 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # usage errors are bad input: exit 2, one line
         if self.note and "invalid choice" in message:
             message = f"{message}; {self.note}"
-        from .errors import MESSAGE_LIMIT, clip
-
-        prefix = "rubblebridge: error: "
-        self.exit(2, f"{prefix}{clip(message, MESSAGE_LIMIT - len(prefix))}\n")
+        self.exit(2, _line("rubblebridge: error: ", message) + "\n")
 
 
 def _overrides(args) -> dict:
@@ -324,17 +321,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
 
 
-def _say(prefix: str, message: str, suffix: str = "") -> None:
-    """One line on stderr of at most MESSAGE_LIMIT characters, prefix and suffix included."""
+def _line(prefix: str, message: str, suffix: str = "") -> str:
+    """One line of at most MESSAGE_LIMIT characters, prefix and suffix included (the message's
+    middle is cut)."""
     from .errors import MESSAGE_LIMIT, clip
 
-    print(prefix + clip(message, MESSAGE_LIMIT - len(prefix) - len(suffix)) + suffix, file=sys.stderr)
+    return prefix + clip(message, MESSAGE_LIMIT - len(prefix) - len(suffix)) + suffix
 
 
-def _one_line(e: BaseException) -> str:
-    from .errors import clip
-
-    return clip(str(e))
+def _say(prefix: str, message: str, suffix: str = "") -> None:
+    print(_line(prefix, message, suffix), file=sys.stderr)
 
 
 if __name__ == "__main__":  # pragma: no cover
