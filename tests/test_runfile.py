@@ -8,6 +8,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -376,3 +377,58 @@ def test_cli_run_reports_a_bad_mesh_before_anything_runs(tmp_path):
     assert res.returncode == 2 and res.stderr.strip().splitlines()[-1].startswith(
         f"rubblebridge: error: shape.path = '{garbage}'"), res.stderr
     assert not out.exists()   # reported before the aggregation (nothing written)
+
+
+# --------------------------------------------------------------------------- issue 27's cases
+
+
+@pytest.mark.parametrize("override, match", [
+    ('output.path="/proc/version"', "output.path = '/proc/version': an existing file that is not a run archive"),
+    (f'output.path="{QUICK}"', "an existing file that is not a run archive (HDF5)"),
+    ("impact.direction=[1e309, 1, 1]", "impact.direction[0] = inf: must be finite"),
+])
+def test_validate_refuses_what_run_refuses(override, match):
+    """The same static checks as run: validate says exit 2 where run would (both one line)."""
+    for cmd in ("validate", "run"):
+        res = _cli(cmd, str(QUICK), "--set", override, *(("--until", "pebbles") if cmd == "run" else ()))
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 2 and len(lines) == 1 and match in lines[0], (cmd, res.stderr)
+
+
+def test_a_huge_direction_is_normalised_safely():
+    from rubblebridge.projectile import ImpactOptions
+
+    o = ImpactOptions.from_mapping({"radius": 2.0, "speed": 1e3, "direction": [1e308, 1e308, 1e308]}, where="impact")
+    np.testing.assert_allclose(o.unit_direction(), np.full(3, 3 ** -0.5), rtol=1e-15)
+    assert _cli("validate", str(QUICK), "--set", "impact.direction=[1e308, 1e308, 1e308]").returncode == 0
+
+
+def test_error_lines_are_at_most_300_characters_with_their_prefix(tmp_path):
+    long_key = "k" * 250
+    path = tmp_path / "r.toml"
+    path.write_text(QUICK.read_text() + f"\n[zz]\n{long_key} = 1\n")
+    res = _cli("validate", str(path))
+    line = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(line) == 1 and len(line[0]) <= 300, res.stderr
+    assert line[0].startswith("rubblebridge: error: ")
+
+
+def test_no_log_lines_before_a_refusal_of_a_file_with_shape_edits(tmp_path):
+    """steins_sa (two mesh edits, each logged at INFO while a run applies them) with a bad
+    [campaign] key: one line, the key named, nothing before it."""
+    path = INPUTS / "_steins_bad_campaign.toml"
+    try:
+        path.write_text((INPUTS / "steins_sa.toml").read_text() + "\n[campaign]\nbogus_key = 1\n")
+        res = _cli("validate", str(path))
+    finally:
+        path.unlink(missing_ok=True)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1 and "campaign.bogus_key: unknown key" in lines[0], res.stderr
+
+
+@pytest.mark.parametrize("extra, names", [("\n[[pebbles]]\nx = 1\n", "[[pebbles]]"), ("\n[pebbles]\nx = 1\n", "[pebbles]")])
+def test_a_table_declared_twice_is_named(tmp_path, extra, names):
+    path = tmp_path / "r.toml"
+    path.write_text(QUICK.read_text() + extra)
+    res = _cli("validate", str(path))
+    assert res.returncode == 2 and f"broken TOML at {names}:" in res.stderr, res.stderr
