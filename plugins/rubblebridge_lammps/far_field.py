@@ -23,8 +23,6 @@ resumed run is bit-identical to an uninterrupted one.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -108,11 +106,3 @@ class FarField:
         self.x0[ids] = state["x0"]
         self.v0[ids] = state["v0"]
         self.st[ids] = st
-
-
-def target_radius(setup) -> float:
-    """Volume-equivalent radius (m) of the target (body_id 0)."""
-    b = setup.body
-    tgt = np.asarray(b.body_id) == 0
-    vol = float(np.sum(np.asarray(b.mass)[tgt] / np.asarray(b.density)[tgt]))
-    return (3.0 * vol / (4.0 * math.pi)) ** (1.0 / 3.0)

@@ -73,6 +73,7 @@ from pathlib import Path
 import numpy as np
 
 from rubblebridge.backends import StageContext
+from rubblebridge.analysis.converge import target_radius
 from rubblebridge.constants import G_SI
 from rubblebridge.errors import InputError, SolverError
 from rubblebridge.model import ImpactSetup, Material, Snapshot, SolverResult
@@ -80,7 +81,7 @@ from rubblebridge.progress import SimTimeBar
 
 from . import _mpi, script
 from .engine import RESTART_STATE, Session, emit_snapshot, gather_by_tag, prepare_files, raise_gravity_error
-from .far_field import FarField, target_radius
+from .far_field import FarField
 from .gravity import GravityCoupler, _threads
 from .options import LammpsRubbleOptions
 

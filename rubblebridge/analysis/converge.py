@@ -326,11 +326,15 @@ class ConvergenceMonitor:
         return out
 
 
-def crossing_time(setup: ImpactSetup) -> float:
-    """Sound-crossing time R_equiv / C1 (s) of the target (volume-equivalent radius, the
-    largest bulk sound speed C1 of the materials)."""
+def target_radius(setup: ImpactSetup) -> float:
+    """Volume-equivalent radius (m) of the target (body_id 0): its particles' volumes m / rho."""
     b = setup.body
     tgt = np.asarray(b.body_id) == 0
     vol = float(np.sum(np.asarray(b.mass)[tgt] / np.asarray(b.density)[tgt]))
-    r_eq = (3.0 * vol / (4.0 * math.pi)) ** (1.0 / 3.0)
-    return r_eq / max(mat.C1 for mat in setup.materials)
+    return (3.0 * vol / (4.0 * math.pi)) ** (1.0 / 3.0)
+
+
+def crossing_time(setup: ImpactSetup) -> float:
+    """Sound-crossing time R_equiv / C1 (s) of the target (:func:`target_radius`, the largest
+    bulk sound speed C1 of the materials)."""
+    return target_radius(setup) / max(mat.C1 for mat in setup.materials)
