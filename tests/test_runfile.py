@@ -416,12 +416,10 @@ def test_error_lines_are_at_most_300_characters_with_their_prefix(tmp_path):
 def test_no_log_lines_before_a_refusal_of_a_file_with_shape_edits(tmp_path):
     """steins_sa (two mesh edits, each logged at INFO while a run applies them) with a bad
     [campaign] key: one line, the key named, nothing before it."""
-    path = INPUTS / "_steins_bad_campaign.toml"
-    try:
-        path.write_text((INPUTS / "steins_sa.toml").read_text() + "\n[campaign]\nbogus_key = 1\n")
-        res = _cli("validate", str(path))
-    finally:
-        path.unlink(missing_ok=True)
+    (tmp_path / "shapes").symlink_to(INPUTS / "shapes")   # its shape path is relative to the file
+    path = tmp_path / "steins_bad_campaign.toml"
+    path.write_text((INPUTS / "steins_sa.toml").read_text() + "\n[campaign]\nbogus_key = 1\n")
+    res = _cli("validate", str(path))
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and "campaign.bogus_key: unknown key" in lines[0], res.stderr
 
