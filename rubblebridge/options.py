@@ -85,6 +85,13 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     return " and ".join(parts)
 
 
+def _dimensionless_ceiling(meta: Mapping[str, Any]) -> bool:
+    """Whether DIMENSIONLESS_LIMIT applies: no upper bound of its own, no unit in UNIT_LIMITS,
+    not scale-free."""
+    return ((meta.get("unit") or "") not in UNIT_LIMITS and not meta.get("scale_free")
+            and meta.get("lt") is None and meta.get("le") is None)
+
+
 def _plausible_text(meta: Mapping[str, Any], tp: Any) -> str:
     """The range as checked: the option's own bounds and its unit's (or the dimensionless) limit."""
     text = _range_text(meta)
@@ -93,10 +100,10 @@ def _plausible_text(meta: Mapping[str, Any], tp: Any) -> str:
     limit = UNIT_LIMITS.get(meta.get("unit") or "")
     if limit is not None:
         extra = f"|x| < {limit[1]:g}" + (f", 0 or |x| >= {limit[0]:g}" if limit[0] > 0 else "")
-    elif meta.get("scale_free") or meta.get("lt") is not None or meta.get("le") is not None:
-        return text
-    else:
+    elif _dimensionless_ceiling(meta):
         extra = f"|x| < {DIMENSIONLESS_LIMIT:g}"
+    else:
+        return text
     return f"{text} and {extra}" if text else extra
 
 
@@ -203,8 +210,7 @@ def _check_bounds(value: Any, meta: Mapping[str, Any], key: str) -> None:
             zero_ok = limit[0] > 0 and meta.get("gt") is None
             raise InputError(f"{key} = {show(value)}: must be {text + ' and ' if text else ''}"
                              f"{'0 or ' if zero_ok else ''}{limit[2]} in magnitude")
-        if (limit is None and isinstance(v, float) and not meta.get("scale_free") and meta.get("lt") is None
-                and meta.get("le") is None and not abs(v) < DIMENSIONLESS_LIMIT):
+        if isinstance(v, float) and _dimensionless_ceiling(meta) and not abs(v) < DIMENSIONLESS_LIMIT:
             text = _range_text(meta)
             raise InputError(f"{key} = {show(value)}: must be {text + ' and ' if text else ''}below "
                              f"{DIMENSIONLESS_LIMIT:g} in magnitude")

@@ -101,7 +101,9 @@ class FarField:
             return
         ids = np.asarray(state["ids"], np.int64)
         st = np.asarray(state["st"], float)
-        self.take(ids, 0.0, np.zeros((self.n, 3)), np.zeros((self.n, 3)), np.zeros((self.n, st.shape[1])))
+        if self.st is None:
+            self.st = np.zeros((self.n, st.shape[1]))
+        self.gone[ids] = True
         self.t0[ids] = state["t0"]
         self.x0[ids] = state["x0"]
         self.v0[ids] = state["v0"]

@@ -21,7 +21,6 @@ archives); atomically (a temporary file renamed).
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from xml.sax.saxutils import escape, quoteattr
 
@@ -29,6 +28,7 @@ import h5py
 import numpy as np
 
 from ..errors import InputError
+from .write import write_text
 
 __all__ = ["write_xdmf", "xdmf_path"]
 
@@ -131,16 +131,7 @@ def write_xdmf(archive: str | os.PathLike, out: str | os.PathLike | None = None)
             lines.append(_attribute(name, _slab(f"{rel}:/{TRAJ}/{name}/value", shape, dt, k), ncomp))
         lines += const + ["</Grid>"]
     lines += ["</Grid>", "</Domain>", "</Xdmf>", ""]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=out.name + ".", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write("\n".join(lines))
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    return write_text(out, "\n".join(lines))
 
 
 def _plain(x: float) -> str:
