@@ -28,6 +28,10 @@ EXTERNAL_COMMANDS: dict[str, tuple[str, str, str, str]] = {
                 "analyse an impact archive (fragments, M_lr, bound/unbound, figures)"),
     "campaign": ("rubblebridge.analysis.cli", "configure_campaign", "main_campaign",
                  "run a Q*_D campaign over impactor radius or speed"),
+    "study": ("rubblebridge.pipeline.cli", "configure_study", "main_study",
+              "run a study (matrix, scatter, series, sets) locally or on Dask; --dry-run: plan and cost"),
+    "report": ("rubblebridge.pipeline.cli", "configure_report", "main_report",
+               "write a study's report (Markdown, PNG, CSV) with the thesis's numbers beside it"),
 }
 
 
@@ -108,9 +112,9 @@ def _cmd_validate(args) -> int:
 
     cfg = runfile.load(args.file, _overrides(args), static=False)
     runfile.check(cfg)
-    from .analysis.campaign import check_campaign
+    from .pipeline.study import check_study
 
-    check_campaign(cfg)
+    check_study(cfg)
     if not cfg.stages:
         stage, why = next(iter(cfg.missing.items()))
         raise InputError(f"stage {stage}: {why}; this run file can run no stage")

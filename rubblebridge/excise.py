@@ -80,6 +80,9 @@ class ExciseOptions(Options):
         "com", doc='"com" (aggregate centre of mass) or [x, y, z] of the aggregate frame', unit="m")
     target_void_fraction: float | None = opt(None, gt=0.0, lt=1.0,
                                              doc="scale all radii by s >= 1 to reach this void fraction")
+    radius_scale: float | None = opt(None, ge=1.0, le=3.0, doc="scale all radii by this fixed s instead "
+                                     "(the void fraction then follows the packing, as in a study of pebble sets)",
+                                     unit="1")
     contact_gap: float | None = opt(None, gt=0.0, doc="contact when gap < this (default: h)", unit="m")
     forced_pebble: ForcedPebbleOptions | dict | None = opt(None, doc="pebble placed under a surface point "
                                                           "(table: radius, lon_deg/lat_deg or direction, depth)")
@@ -94,6 +97,9 @@ class ExciseOptions(Options):
         if isinstance(self.forced_pebble, dict):   # parsed here so its own messages reach the user
             object.__setattr__(self, "forced_pebble",
                                ForcedPebbleOptions.from_mapping(self.forced_pebble, where="excise.forced_pebble"))
+        if self.radius_scale is not None and self.target_void_fraction is not None:
+            raise InputError(f"excise.radius_scale = {self.radius_scale:g}: give it or target_void_fraction "
+                             f"= {self.target_void_fraction:g}, not both")
         if isinstance(self.centre, str) and self.centre != "com":
             raise InputError(f"excise.centre = {self.centre!r}: must be \"com\" or [x, y, z]")
 
@@ -310,7 +316,7 @@ def excise(aggregate, shape: Shape, opts: ExciseOptions | None = None, h: float 
                  np.round(c, 2).tolist(), n_removed)
 
     # --- candidates: pebbles that can touch the shape at the largest scale
-    smax = opts.max_radius_scale if opts.target_void_fraction is not None else 1.0
+    smax = opts.max_radius_scale if opts.target_void_fraction is not None else (opts.radius_scale or 1.0)
     reach = np.where(forced, rad0, rad0 * smax)
     near = np.sqrt((pos**2).sum(1)) <= body.bounding_radius() + reach
     cand = np.flatnonzero(near)
@@ -332,7 +338,7 @@ def excise(aggregate, shape: Shape, opts: ExciseOptions | None = None, h: float 
         rho[inf_forced] = 0.0   # the forced pebble is not scaled
     void_clean = float(np.mean(rho > 1.0))
 
-    s = 1.0
+    s = float(opts.radius_scale or 1.0)
     target = opts.target_void_fraction
     if target is not None:
         void_max_s = float(np.mean(rho > smax))

@@ -36,18 +36,46 @@ _ALPHA_ONE_TOL = 1e-12
 class PebbleOptions(Options):
     """The ``[pebbles]`` table of a run file."""
 
-    n: int = opt(ge=1, doc="number of pebbles")
     alpha: float = opt(gt=0.0, le=10.0, doc="power-law index: dN/dR ~ R^-alpha (MODEL.md §3 formula)", unit="1")
     r_min: float = opt(gt=0.0, doc="smallest pebble radius", unit="m")
     r_max: float = opt(gt=0.0, doc="largest pebble radius (> r_min)", unit="m")
+    n: int | None = opt(None, ge=1, le=10_000_000, doc="number of pebbles (or give ``volume``)")
     v_min: float = opt(0.0, ge=0.0, doc="speed of an r_max pebble; |v| = v_min (M_max/M)^eta", unit="m/s")
     eta: float = opt(1.0 / 13.0, ge=0.0, le=1.0 / 6.0, doc="mass exponent of the initial speed", unit="1")
     density: float | None = opt(None, gt=0.0, doc="pebble (grain) density; None = the material's rho0",
                                 unit="kg/m^3")
 
+    volume: float | None = opt(None, gt=0.0, doc="total pebble volume instead of n: n = round(volume / <V>), "
+                               "<V> the law's mean pebble volume (a study varying alpha, r_min, r_max keeps "
+                               "the pile's size)", unit="m^3")
+
     def validate(self) -> None:
         if not self.r_max > self.r_min:
             raise InputError(f"pebbles.r_max = {self.r_max}: must be > r_min = {self.r_min}")
+        if (self.n is None) == (self.volume is None):
+            raise InputError(f"pebbles.n = {self.n!r}, pebbles.volume = {self.volume!r}: give exactly one "
+                             "(n: number of pebbles >= 1; volume: their total volume in m^3)")
+        if self.volume is not None:
+            n = pebble_count(self.volume, self.alpha, self.r_min, self.r_max)
+            if n > 10_000_000:
+                raise InputError(f"pebbles.volume = {self.volume:g}: needs {n} pebbles of the law "
+                                 f"(at most 10000000); use a smaller volume or a larger r_min")
+            object.__setattr__(self, "n", n)
+
+
+def mean_cube(alpha: float, r_min: float, r_max: float) -> float:
+    """<R^3> (m^3) of dN/dR ~ R^-alpha truncated to [r_min, r_max]."""
+    def integral(k: float) -> float:   # int_{r_min}^{r_max} R^k dR
+        if abs(k + 1.0) < _ALPHA_ONE_TOL:
+            return float(np.log(r_max / r_min))
+        return float((r_max ** (k + 1.0) - r_min ** (k + 1.0)) / (k + 1.0))
+
+    return integral(3.0 - alpha) / integral(-alpha)
+
+
+def pebble_count(volume: float, alpha: float, r_min: float, r_max: float) -> int:
+    """Pebbles whose expected total volume is ``volume`` (m^3): round(volume / (4/3 pi <R^3>)), >= 1."""
+    return max(1, int(round(volume / (4.0 / 3.0 * np.pi * mean_cube(alpha, r_min, r_max)))))
 
 
 def _check_law(n: int, alpha: float, r_min: float, r_max: float) -> None:

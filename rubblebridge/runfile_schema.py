@@ -50,17 +50,19 @@ def default_backend(section: str) -> str:
 #: backend tables of optional stages: absent table -> stage off (backend None, nothing validated)
 OPTIONAL_STAGE_SECTIONS = ("reaccumulate",)
 TOP_LEVEL_KEYS = ("seed", "name", "description")
-OTHER_SECTIONS = ("material", "output", "campaign")
+OTHER_SECTIONS = ("material", "output", "campaign", "study")
 ALL_SECTIONS = (*SECTION_OPTIONS, *BACKEND_SECTIONS, *OTHER_SECTIONS)
 
 
 #: which tables feed each stage (a stage is recomputed when one of them changes)
 STAGE_INPUTS: dict[str, tuple[str, ...]] = {
-    "pebbles": ("seed", "material", "pebbles"),
+    # the pebbles and the fill read the grain density only (material.rho0, or the named material's);
+    # the strength and the rest of the material feed the impact
+    "pebbles": ("seed", "material.name", "material.rho0", "pebbles"),
     "aggregate": ("aggregate",),
     "excise": ("shape", "excise", "fill.dx", "fill.h_factor"),
     "fill": ("fill",),
-    "impact": ("impact", "solver", "gravity"),
+    "impact": ("material", "impact", "solver", "gravity"),
     "analysis": ("analysis",),
     "reaccumulate": ("reaccumulate",),  # optional: runs only with a [reaccumulate] table
 }

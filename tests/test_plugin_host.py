@@ -144,7 +144,7 @@ def test_lammps_plugin_adds_export_and_import():
     assert "export" not in cli.EXTERNAL_COMMANDS and "import" not in cli.EXTERNAL_COMMANDS
     names = list(cli.build_parser(reg)._subparsers._group_actions[0].choices)
     assert names == ["run", "validate", "backends", "info", "verify", "crossval", "analyse", "campaign",
-                     "export", "import"]
+                     "study", "report", "export", "import"]
     export = cli.build_parser(reg)._subparsers._group_actions[0].choices["export"]
     assert list(export._subparsers._group_actions[0].choices) == ["xdmf", "swift", "miluphcuda", "lammps"]
 
