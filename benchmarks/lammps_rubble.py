@@ -104,8 +104,8 @@ def mpirun(ranks: int, n: int, steps: int, gravity: bool = False, **opts) -> dic
 
 def sampled_errors(setup, steps: int, every: int, **opts) -> tuple[np.ndarray, dict]:
     """lammps-rubble with kdtree gravity; at every ``every``-th held call the relative error
-    (rubble.field_error) of the applied field against a new kdtree evaluation at that call's positions."""
-    from rubblebridge_lammps import rubble as R
+    (held_gravity.field_error) of the applied field against a new kdtree evaluation at that call's positions."""
+    from rubblebridge_lammps import held_gravity as R
 
     fresh_g = rubblebridge.backend("gravity", "kdtree", t_ramp=0.0)
     errs: list[float] = []
@@ -212,7 +212,7 @@ def main(argv=None) -> int:
               f"max {s['gravity_error_max']:.2e}")
         for name, opts in ((("default", {}),) + ((("old", OLD_POLICY),) if a.old else ())) * (a.sample > 0):
             errs, ss = sampled_errors(setup, a.steps, a.sample, **opts)
-            print(f"  {name} policy: applied-field error (rubble.field_error: mass-weighted rms, of G M / R^2) at {len(errs)} sampled calls: "
+            print(f"  {name} policy: applied-field error (held_gravity.field_error: mass-weighted rms, of G M / R^2) at {len(errs)} sampled calls: "
                   f"mean {errs.mean():.2e}, max {errs.max():.2e}; {ss['gravity_refreshes']} full evaluations; "
                   f"measured by the run at its full evaluations: max {ss['gravity_error_max']:.2e}")
     return 0

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rubblebridge import impact_stage
+from rubblebridge.pipeline import impact as impact_stage
 from rubblebridge.analysis.converge import LEGACY, ConvergenceMonitor, crossing_time
 from rubblebridge.run import Run
 from rubblebridge.runfile import parse_override

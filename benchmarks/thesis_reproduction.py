@@ -17,7 +17,7 @@ until 2026-12-24; the results in benchmarks/results/thesis_reproduction/ were ru
    "solid-inside" (93.3 % vs 97.6 %).
 3. ``report.md``, ``results.csv``, ``results.json`` and ``mlr_vs_q.png`` in ``--output``.
 
-Every series is a campaign (:mod:`rubblebridge.analysis.campaign`: its process pool, shared
+Every series is a campaign (:mod:`rubblebridge.pipeline.campaign`: its process pool, shared
 archive and skip-if-complete): each member is a resumable run archive
 ``OUT/<variant>/<set>/<member>.h5md``; the members of a series share the stages up to the fill
 through the series' ``_shared.h5md``, and the three sets of a variant share the pebbles ..
@@ -60,15 +60,15 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from rubblebridge import runfile
-from rubblebridge.analysis import campaign
-from rubblebridge.analysis.campaign import Campaign, CampaignOptions, Member, MemberResult, _is_complete
+from rubblebridge.pipeline import campaign
+from rubblebridge.pipeline.campaign import Campaign, CampaignOptions, Member, MemberResult, _is_complete
 from rubblebridge.analysis.qstar import q_star
 from rubblebridge.archive import Archive
 from rubblebridge.errors import InputError
 from rubblebridge.lattice import sites_in_ball
 from rubblebridge.run import Run
 from rubblebridge.runfile import apply_overrides, read_toml
-from rubblebridge.runfile_read import parse_override
+from rubblebridge.runfile import parse_override
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_BASE = ROOT / "inputs" / "study_body_30m.toml"   # the quickstart before its resize
@@ -226,7 +226,7 @@ class SeriesOptions(CampaignOptions):
 class Series(Campaign):
     """A campaign whose members are named override sets on one run-file mapping (a speed series:
     {"impact.speed": v} each; the sensitivities: one changed key each). ``options.vary`` only decides
-    which stages the members share (:func:`rubblebridge.analysis.campaign.shared_until`)."""
+    which stages the members share (:func:`rubblebridge.pipeline.campaign.shared_until`)."""
 
     specs: tuple = ()
 
@@ -338,7 +338,7 @@ def _run_series(cp, label: str, t0: float, study: str, variant: str, set_name: s
     n = len(cp.members())
     print(f"== {label}: {n} members, {_pending(cp)} to run ({cp.output_dir})", flush=True)
     h = _Progress(label, cp.output_dir, t0)
-    clog = logging.getLogger("rubblebridge.analysis.campaign")
+    clog = logging.getLogger("rubblebridge.pipeline.campaign")
     old = clog.level
     clog.addHandler(h)
     clog.setLevel(logging.INFO)

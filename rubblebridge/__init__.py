@@ -31,7 +31,7 @@ __all__ = ["backend", "backends", "hookimpl", "hookspec", "Run", "RubbleBridgeEr
 
 
 def backend(role: str, name: str, **options: Any):
-    """A configured backend instance: ``backend("gravity", "direct", G=6.674e-11)``.
+    """A configured backend instance: ``backend("gravity", "direct", G=rubblebridge.constants.G_SI)``.
 
     Unknown names raise :class:`BackendNotFound` listing the installed backends;
     unknown or out-of-range options raise :class:`InputError`.
@@ -51,7 +51,7 @@ def backends(role: str | None = None) -> list[tuple[str, str, bool, str | None]]
 
 def __getattr__(name: str) -> Any:  # lazy: keep `import rubblebridge` light
     if name == "Run":
-        from .run import Run
+        from .pipeline.run import Run
 
         return Run
     raise AttributeError(f"module 'rubblebridge' has no attribute {name!r}")

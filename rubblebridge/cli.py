@@ -24,9 +24,9 @@ EXTERNAL_COMMANDS: dict[str, tuple[str, str, str, str]] = {
     "verify": ("rubblebridge.verify.cli", "configure", "main", "run the verification suite on an engine"),
     "crossval": ("rubblebridge.verify.crossval", "configure", "main",
                  "every verification problem and a small impact on every engine: report (Markdown, PNG, CSV)"),
-    "analyse": ("rubblebridge.analysis.cli", "configure_analyse", "main_analyse",
+    "analyse": ("rubblebridge.pipeline.cli", "configure_analyse", "main_analyse",
                 "analyse an impact archive (fragments, M_lr, bound/unbound, figures)"),
-    "campaign": ("rubblebridge.analysis.cli", "configure_campaign", "main_campaign",
+    "campaign": ("rubblebridge.pipeline.cli", "configure_campaign", "main_campaign",
                  "run a Q*_D campaign over impactor radius or speed"),
     "study": ("rubblebridge.pipeline.cli", "configure_study", "main_study",
               "run a study (matrix, scatter, series, sets) locally or on Dask; --dry-run: plan and cost"),
@@ -53,7 +53,7 @@ def _overrides(args) -> dict:
 
 
 def _cmd_run(args) -> int:
-    from .run import Run
+    from .pipeline.run import Run
     from .runfile import STAGES
 
     run = Run.from_toml(args.file, output=args.output, overrides=_overrides(args), progress=not args.no_progress)
@@ -72,7 +72,7 @@ def _cmd_run(args) -> int:
         log.info("stopping after %s: stage %s cannot run: %s", last[-1], stage, why)
         until = last[-1]
     summaries = run.execute(until=until, from_stage=getattr(args, "from"))
-    from .run import mpi_comm
+    from .mpi import mpi_comm
 
     comm = mpi_comm()
     if comm is None or comm.Get_rank() == 0:

@@ -67,7 +67,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 import pluggy
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .plugins import BackendRegister, CommandRegister
+    from .registers import BackendRegister, CommandRegister
 
 hookspec = pluggy.HookspecMarker("rubblebridge")
 hookimpl = pluggy.HookimplMarker("rubblebridge")

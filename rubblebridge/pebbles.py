@@ -39,7 +39,7 @@ class PebbleOptions(Options):
     alpha: float = opt(gt=0.0, le=10.0, doc="power-law index: dN/dR ~ R^-alpha (MODEL.md §3 formula)", unit="1")
     r_min: float = opt(gt=0.0, doc="smallest pebble radius", unit="m")
     r_max: float = opt(gt=0.0, doc="largest pebble radius (> r_min)", unit="m")
-    n: int | None = opt(None, ge=1, le=10_000_000, doc="number of pebbles (or give ``volume``)")
+    n: int | None = opt(None, ge=1, doc="number of pebbles (or give ``volume``)")
     v_min: float = opt(0.0, ge=0.0, doc="speed of an r_max pebble; |v| = v_min (M_max/M)^eta", unit="m/s")
     eta: float = opt(1.0 / 13.0, ge=0.0, le=1.0 / 6.0, doc="mass exponent of the initial speed", unit="1")
     density: float | None = opt(None, gt=0.0, doc="pebble (grain) density; None = the material's rho0",
@@ -56,11 +56,8 @@ class PebbleOptions(Options):
             raise InputError(f"pebbles.n = {self.n!r}, pebbles.volume = {self.volume!r}: give exactly one "
                              "(n: number of pebbles >= 1; volume: their total volume in m^3)")
         if self.volume is not None:
-            n = pebble_count(self.volume, self.alpha, self.r_min, self.r_max)
-            if n > 10_000_000:
-                raise InputError(f"pebbles.volume = {self.volume:g}: needs {n} pebbles of the law "
-                                 f"(at most 10000000); use a smaller volume or a larger r_min")
-            object.__setattr__(self, "n", n)
+            # the count is held to memory and 32-bit ids with n's own message (runfile checks)
+            object.__setattr__(self, "n", pebble_count(self.volume, self.alpha, self.r_min, self.r_max))
 
 
 def mean_cube(alpha: float, r_min: float, r_max: float) -> float:

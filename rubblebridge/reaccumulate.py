@@ -34,98 +34,13 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .backends import G_SI
+from .constants import G_SI
 from .errors import InputError
-from .model import FLAG_ERODED, TARGET, Body, Snapshot
+from .model import FLAG_ERODED, TARGET, Body, HandOff, Reaccumulation, Snapshot  # noqa: F401 (re-exported)
 
 log = logging.getLogger("rubblebridge.reaccumulate")
 
 SPIN_NOTE = "rigid fragments enter as non-spinning hard spheres (their spin and shape are ignored)"
-
-
-@dataclass(frozen=True)
-class HandOff:
-    """The impact's end state as spheres (B bodies).
-
-    mass_kg (B,); radius_m (B,) volume-equivalent; position_m (B,3), velocity_m_s (B,3):
-    centre of mass and its velocity, in the frame of the snapshot; n_particles (B,) SPH
-    particles in each; fragment_id (B,) the analysis fragment (-1: a free particle);
-    target_mass_kg, total_mass_kg (eroded particles included), eroded_mass_kg;
-    target_radius_m (sqrt(5/3) r_g of the target at t = 0); t_ff_s = sqrt(R^3 / (G M));
-    time_s: the snapshot's time; G (m^3 kg^-1 s^-2)."""
-
-    mass_kg: np.ndarray
-    radius_m: np.ndarray
-    position_m: np.ndarray
-    velocity_m_s: np.ndarray
-    n_particles: np.ndarray
-    fragment_id: np.ndarray
-    target_mass_kg: float
-    total_mass_kg: float
-    eroded_mass_kg: float
-    target_radius_m: float
-    t_ff_s: float
-    time_s: float = 0.0
-    G: float = G_SI
-
-    def __post_init__(self) -> None:
-        n = np.asarray(self.mass_kg).shape[0]
-        for f, shape in (("mass_kg", (n,)), ("radius_m", (n,)), ("position_m", (n, 3)),
-                         ("velocity_m_s", (n, 3)), ("n_particles", (n,)), ("fragment_id", (n,))):
-            a = np.array(getattr(self, f), dtype=np.int64 if f in ("n_particles", "fragment_id") else np.float64)
-            if a.shape != shape:
-                raise InputError(f"HandOff.{f}: shape {a.shape}, must be {shape}")
-            a.setflags(write=False)
-            object.__setattr__(self, f, a)
-        if n and (np.any(self.mass_kg <= 0) or np.any(self.radius_m <= 0)):
-            raise InputError("HandOff: masses and radii must be > 0")
-        if not (self.target_mass_kg > 0 and self.target_radius_m > 0 and self.t_ff_s > 0):
-            raise InputError(f"HandOff: target_mass_kg = {self.target_mass_kg}, target_radius_m = "
-                             f"{self.target_radius_m}, t_ff_s = {self.t_ff_s}: must be > 0")
-
-    @property
-    def n(self) -> int:
-        return int(self.mass_kg.shape[0])
-
-    @classmethod
-    def from_spheres(cls, mass, radius, position, velocity, *, target_mass: float | None = None,
-                     target_radius: float | None = None, G: float = G_SI) -> "HandOff":
-        """A hand-off of given spheres (tests, benchmarks): target = all of them by default,
-        its radius the volume-equivalent radius of their total volume over a 0.6 packing."""
-        m = np.asarray(mass, float)
-        r = np.asarray(radius, float)
-        M = float(m.sum()) if target_mass is None else float(target_mass)
-        R = float((np.sum(r**3) / 0.6) ** (1 / 3)) if target_radius is None else float(target_radius)
-        return cls(m, r, position, velocity, np.ones(m.size, np.int64), np.arange(m.size), M, float(m.sum()), 0.0,
-                   R, math.sqrt(R**3 / (G * M)), 0.0, G)
-
-
-@dataclass(frozen=True)
-class Reaccumulation:
-    """Outcome of a re-accumulation (F final bodies; merged bodies count once).
-
-    mass_kg, radius_m (F,); position_m, velocity_m_s (F,3) at the end, or at removal for
-    bodies that escaped (hand-off frame); escaped (F,) bool: taken out of the integration as
-    leaving; cluster_id (F,) contact cluster (0 = largest remnant, -1 escaped); bound (F,)
-    bound to the largest remnant (:func:`bound_to_largest`); body_of (B,) the final body each
-    hand-off body ended in; history: per-segment arrays (``t_s``, ``m_lr_fraction`` largest
-    cluster, ``largest_body_fraction``, ``n_bodies`` integrated, ``dt_s``); summary: flat
-    numbers (units in the key names)."""
-
-    mass_kg: np.ndarray
-    radius_m: np.ndarray
-    position_m: np.ndarray
-    velocity_m_s: np.ndarray
-    escaped: np.ndarray
-    cluster_id: np.ndarray
-    bound: np.ndarray
-    body_of: np.ndarray
-    history: dict = field(default_factory=dict)
-    summary: dict = field(default_factory=dict)
-
-    @property
-    def n(self) -> int:
-        return int(self.mass_kg.shape[0])
 
 
 # --------------------------------------------------------------------------- hand-off
@@ -406,44 +321,3 @@ def write_figures(res: Reaccumulation, ho: HandOff, outdir: str | Path) -> list[
                        "final_mass_fraction": pad(final)},
                       ["mass fractions of the target mass, sorted; final: contact clusters and escaped bodies"]))
     return paths
-
-
-# --------------------------------------------------------------------------- stage
-
-
-def run_stage(run: Any, resume: bool) -> tuple[Reaccumulation, dict]:
-    """The ``reaccumulate`` stage of a :class:`rubblebridge.run.Run`: hand-off of the impact's
-    last snapshot (fragments as labelled by the analysis stage), the backend's integration,
-    summary and figures."""
-    setup = run._ensure("impact")
-    analysis = run._ensure("analysis")
-    if run.archive.n_snapshots() == 0:
-        raise InputError("reaccumulate: the archive holds no impact snapshot")
-    final = run.archive.snapshot(-1)
-    backend = run._backend("reaccumulate")
-    o = backend.options
-    aopts = run._opts("analysis")
-    fid = None
-    parts = getattr(analysis, "particles", None)
-    if isinstance(parts, Mapping) and "fragment_id" in parts:
-        fid = np.asarray(parts["fragment_id"], np.int64)
-    ho = handoff(setup.body, final, fragment_id=fid, link_length_factor=getattr(aopts, "link_length_factor", None),
-                 damage_threshold=getattr(aopts, "damage_threshold", 1.0),
-                 damage_proxy=getattr(aopts, "damage_proxy", "damage"), density=o.density, G=o.G)
-    log.info("reaccumulate: %d bodies (%d fragments, %d free particles) from the snapshot at t = %.4g s; "
-             "t_ff = %.4g s", ho.n, int((ho.fragment_id >= 0).sum()), int((ho.fragment_id < 0).sum()), ho.time_s,
-             ho.t_ff_s)
-    res = backend.reaccumulate(ho, run._ctx("reaccumulate", resume))
-    summary = dict(res.summary)
-    summary["backend"] = run.config.backends["reaccumulate"]
-    asum = getattr(analysis, "summary", {}) or {}
-    if "m_lr_fraction" in asum:
-        summary["m_lr_fraction_before"] = float(asum["m_lr_fraction"])
-    if run.config.options["output"].figures:
-        out = run.archive.path.with_name(run.archive.path.stem + "_figures")
-        try:
-            for p in write_figures(res, ho, out):
-                log.info("figure: %s", p)
-        except Exception as e:  # figures must never lose a computed stage
-            log.warning("figures for reaccumulate failed: %s: %s", type(e).__name__, e)
-    return res, summary

@@ -26,6 +26,7 @@ import pytest
 
 import rubblebridge
 from rubblebridge.backends import GravityOptions, StageContext
+from rubblebridge.constants import G_SI
 from rubblebridge.errors import InputError
 from rubblebridge.physics.gravity import direct_sum
 from rubblebridge.model import (Aggregate, Body, ImpactSetup, OLIVINE, PROJECTILE, PebbleSet, Snapshot,
@@ -36,7 +37,7 @@ __all__ = ["G", "AggregatorConformance", "FillerConformance", "GravityConformanc
            "SolverConformance", "backends_plugin", "homologous_cloud", "small_pebbles", "sphere_excised",
            "tiny_impact"]
 
-G = 6.674e-11
+G = G_SI
 
 
 def backends_plugin(*classes):

@@ -422,7 +422,7 @@ def _campaign_file(tmp_path, campaign: dict, **changes) -> Path:
 
 def test_campaign_file_is_validated(tmp_path):
     _pipeline_or_skip()
-    from rubblebridge.analysis.campaign import Campaign
+    from rubblebridge.pipeline.campaign import Campaign
 
     with pytest.raises(InputError, match=r"\[campaign\]: missing"):
         Campaign.load(TINY)
@@ -438,7 +438,7 @@ def test_campaign_file_is_validated(tmp_path):
 
 
 def test_campaign_shares_the_stages_before_the_varied_key():
-    from rubblebridge.analysis.campaign import shared_until
+    from rubblebridge.pipeline.campaign import shared_until
 
     assert shared_until("impact.radius") == "fill" and shared_until("impact.speed") == "fill"
     assert shared_until("fill.dx") == "aggregate"       # excise depends on fill.dx

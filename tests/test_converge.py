@@ -217,7 +217,7 @@ def test_rigid_residual_speed_ignores_rigid_motion():
 
 def test_options_reach_the_monitor():
     from rubblebridge.backends import SolverOptions
-    from rubblebridge.impact_stage import convergence_monitor
+    from rubblebridge.pipeline.impact import convergence_monitor
 
     setup = small_impact()
     o = SolverOptions.from_mapping({"stop_when_converged": True, "converge_window": 3.0,

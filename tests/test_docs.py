@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from rubblebridge import docs
+from rubblebridge.runfile import docs
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
@@ -18,7 +18,7 @@ DOCS = ROOT / "docs"
 def test_runfile_reference_is_current():
     text = (DOCS / "runfile.md").read_text()
     block = text[text.index(docs.BEGIN) + len(docs.BEGIN): text.index(docs.END)].strip()
-    assert block == docs.reference().strip(), "run `python -m rubblebridge.docs --update docs/runfile.md`"
+    assert block == docs.reference().strip(), "run `python -m rubblebridge.runfile.docs --update docs/runfile.md`"
 
 
 def test_readme_is_short_with_a_figure_and_links_that_exist():

@@ -124,6 +124,19 @@ def pile() -> Aggregate:
     return random_aggregate()
 
 
+def test_fixed_radius_scale_gives_the_lattice_void_fraction_of_that_scale():
+    """excise.radius_scale = s scales every radius by s: on the cubic lattice the void fraction is
+    the analytic one of that scale (not a target), and s with a target is refused."""
+    s = 1.15
+    ex = excise(lattice_aggregate(), box_shape(4 * L), ExciseOptions(radius_scale=s, **OPTS), h=H,
+                rng=np.random.default_rng(3))
+    assert ex.radius_scale == s and np.allclose(ex.radius, A * s)
+    assert abs(ex.summary["void_fraction"] - cubic_void(s)) < 0.005
+    assert ex.summary["void_fraction"] < ex.summary["void_fraction_clean"] - 0.05
+    with pytest.raises(InputError, match="radius_scale = 1.15: give it or target_void_fraction"):
+        ExciseOptions(radius_scale=s, target_void_fraction=0.3)
+
+
 def _mc_union_void(ex, n=300_000, seed=99) -> float:
     """Independent plain Monte-Carlo estimate of the union void fraction of an Excised."""
     from scipy.spatial import cKDTree

@@ -58,12 +58,12 @@ def test_fuzz_catches_a_broken_reader(tmp_path, monkeypatch):
     UTF-8) the same fuzz subset reports exit-1 failures: the properties can fail."""
     import tomllib
 
-    from rubblebridge import runfile
+    from rubblebridge.runfile import config
 
     def plain(path, what="run file"):
         text = Path(path).read_text()
         return text, tomllib.loads(text)
 
-    monkeypatch.setattr(runfile, "read_toml", plain)
+    monkeypatch.setattr(config, "read_toml", plain)   # the reader runfile.load calls
     s = F.fuzz(100, seed=2016, cli_sample=0, workdir=tmp_path)
     assert s["exit1"] >= 3 and any("exit 1" in f["problems"] for f in s["failures"])

@@ -564,6 +564,7 @@ def test_plugin_import_is_light():
     code = ("import sys, rubblebridge_kdtree, rubblebridge; "
             "b = rubblebridge.backend('gravity', 'kdtree'); "
             "assert 'rubblebridge_kdtree._interact' not in sys.modules; "
+            "assert 'rubblebridge_kdtree._sums' not in sys.modules; "
             "assert 'rubblebridge_kdtree._tree' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
 

@@ -229,7 +229,7 @@ def test_gravity_exception_becomes_solver_error(tmp_path):
 
 
 def test_lammps_error_quotes_command(tmp_path):
-    from rubblebridge_lammps.engine import Session
+    from rubblebridge_lammps.session import Session
 
     s = Session(tmp_path)
     try:

@@ -285,7 +285,7 @@ def test_short_range_gravity_of_the_pair_style(tmp_path):
     the backend's field. Broken on purpose: without the taper (S = 1 within rc) the loop differs."""
     from dataclasses import replace
 
-    from rubblebridge_lammps import rubble as R
+    from rubblebridge_lammps import held_gravity as R
 
     setup = porous_impact()
     b = setup.body
@@ -336,10 +336,10 @@ def small_impact(radius_dx: float = 9.0, rp: float = 1.0, speed: float = 5000.0,
 
 def held_field_errors(tmp_path, setup, opts, tag):
     """Run lammps-rubble with direct gravity and return, for every held call, the relative error
-    of the applied field (:func:`rubble.field_error`: mass-weighted rms of |applied - exact| over
+    of the applied field (:func:`held_gravity.field_error`: mass-weighted rms of |applied - exact| over
     the body's surface gravity G M / R^2) at the positions of that call (exact: a fresh direct
     sum), and the summary."""
-    from rubblebridge_lammps import rubble as R
+    from rubblebridge_lammps import held_gravity as R
 
     grav = rubblebridge.backend("gravity", "direct", t_ramp=0.0)
     errs: list[float] = []
@@ -364,12 +364,12 @@ def test_held_gravity_in_an_impact_meets_the_tolerance(tmp_path):
     (held long-range part, its correction, the pair style's short-range part; hot-set and partial
     re-evaluations) is within the tolerance of a fresh evaluation, and so is the error the run
     measures itself at each full evaluation (the oldest field: the end of each interval), both
-    relative to the body's surface gravity (rubble.field_error). The intervals aim at
+    relative to the body's surface gravity (held_gravity.field_error). The intervals aim at
     ERROR_TARGET (0.75) x tolerance by a linear extrapolation in age; the test allows 1.5
     tolerance at the worst call and TRIGGER tolerance on average. Broken on purpose:
     the same policy at gravity_tolerance = 1 without the split (the last session's thresholds)
     fails it, in the sampled errors and in the run's own measured ones."""
-    from rubblebridge_lammps import rubble as R
+    from rubblebridge_lammps import held_gravity as R
 
     setup = small_impact()
     opts = {"t_end": 1.2 * 9.0 / OLIVINE.C1, "n_snapshots": 1}
@@ -388,7 +388,7 @@ def test_held_gravity_in_an_impact_meets_the_tolerance(tmp_path):
 
 
 def test_error_scale_and_rates_at_a_full_evaluation():
-    """The scale of the held field's errors, rubble.surface_gravity, is G M / R^2 of the uniform
+    """The scale of the held field's errors, held_gravity.surface_gravity, is G M / R^2 of the uniform
     sphere (a lattice ball: the ball of its volume to (dx/R)^2; broken on purpose, R^2 = <r^2>
     without the 5/3 of a uniform sphere is 67 % off), field_error is relative to it, and
     _near.collect gives each atom its error rate |a_held - a_fresh| / scale / age, except an atom
@@ -396,7 +396,7 @@ def test_error_scale_and_rates_at_a_full_evaluation():
     the rate e / scale / max(1, age) of a just-refreshed field is 0, and the hot set it belonged
     to dropped out of the next one)."""
     from rubblebridge_lammps import _near
-    from rubblebridge_lammps import rubble as R
+    from rubblebridge_lammps import held_gravity as R
 
     G = 6.674e-11
     x = P.lattice_sphere(10.0, 1.0)
@@ -437,7 +437,7 @@ def test_interval_plan_from_measured_rates():
     hot set, one interval at ERROR_TARGET x tolerance. An error spread wider than HOT_MAX: the
     hot set is kept and the full interval is that of no hot set. Growth is capped at 2x the age
     measured, for the hot set at 2x its last interval."""
-    from rubblebridge_lammps import rubble as R
+    from rubblebridge_lammps import held_gravity as R
 
     n = 10_000
     g = R.RefreshingGravity(None, rubblebridge.backend("gravity", "direct", t_ramp=0.0), n, time_fn=lambda: 0.0,

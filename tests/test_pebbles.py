@@ -133,3 +133,21 @@ def test_summarize():
     s = summarize(p)
     assert s["n_pebbles"] == 50 and s["mass_kg"] == pytest.approx(p.mass.sum())
     assert 1 <= s["r_min_m"] < s["r_max_m"] <= 3
+
+
+@pytest.mark.parametrize("alpha", [1.0, 1.95, 2.5, 4.0, 5.0])
+def test_pebble_volume_gives_the_count_of_the_law(alpha):
+    """<R^3> of the truncated law against 2e5 sampled radii (standard error ~0.5 %: 5 sigma), and
+    ``volume`` -> n = round(volume / <V>) in the options (either n or volume, never both)."""
+    from rubblebridge.errors import InputError
+    from rubblebridge.pebbles import mean_cube
+
+    r = sample_radii(200_000, alpha, 1.0, 4.0, np.random.default_rng(3))
+    r3 = r**3
+    assert mean_cube(alpha, 1.0, 4.0) == pytest.approx(r3.mean(), abs=5 * r3.std() / np.sqrt(r3.size))
+    v = 4 / 3 * np.pi * mean_cube(alpha, 1.0, 4.0)
+    assert PebbleOptions(alpha=alpha, r_min=1.0, r_max=4.0, volume=123.4 * v).n == 123
+    with pytest.raises(InputError, match="give exactly one"):
+        PebbleOptions(alpha=alpha, r_min=1.0, r_max=4.0, n=5, volume=10.0)
+    with pytest.raises(InputError, match="give exactly one"):
+        PebbleOptions(alpha=alpha, r_min=1.0, r_max=4.0)

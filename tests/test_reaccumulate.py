@@ -284,7 +284,7 @@ def test_campaign_reports_qstar_d_with_the_stage_and_qstar_s_without(tmp_path, m
     campaign interpolates analysis.m_lr_fraction = 1 - Q / Q0 (Q*_S = Q0 / 2); with it
     reaccumulate.m_lr_fraction = 1 - Q / (2 Q0) (Q*_D = Q0), Q*_S beside it; every output
     labelled. Linear interpolation is exact on linear data, so the tolerance is rounding."""
-    from rubblebridge.analysis import campaign as cmod
+    from rubblebridge.pipeline import campaign as cmod
 
     Q0 = 1000.0
 
@@ -327,7 +327,7 @@ def test_merging_pairs_each_body_at_most_once_per_segment():
     (1, 2) then (0, 3) cannot pair (not in contact), so one segment merges only (1, 2) and leaves
     0 and 3 for later, instead of collapsing the whole chain into one sphere at once."""
     pytest.importorskip("rebound")
-    from rubblebridge_rebound.reaccumulate import _matching
+    from rubblebridge_rebound.reaccumulate_segment import matching as _matching
 
     m = np.array([1.0, 2.0, 5.0, 1.0])
     got = _matching(np.array([[0, 1], [1, 2], [2, 3]]), m)

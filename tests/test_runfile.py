@@ -252,7 +252,7 @@ def test_particle_count_against_memory(monkeypatch):
     ~14 MiB at 2 KiB each, refused on a machine of 8 MiB, accepted here."""
     d = _with(excise__n_estimate=1000)
     parse(d)
-    from rubblebridge import runfile_checks
+    from rubblebridge.runfile import checks as runfile_checks
 
     monkeypatch.setattr(runfile_checks, "_physical_memory", lambda: 8 * 2**20)
     with pytest.raises(InputError, match=r"^fill\.dx = 1\.5 m with shape\.radius = 20 m: gives ~6\.9\d*e\+03 "
@@ -294,7 +294,7 @@ def test_check_loads_the_shape_and_checks_paths(tmp_path, monkeypatch):
                                          r"backend or 'none'; installed: .*kdtree"):
         runfile.check(parse(_with(analysis__gravity_backend="bogus")))
     runfile.check(parse(_with(analysis__gravity_backend="none")))
-    from rubblebridge.analysis.campaign import check_campaign
+    from rubblebridge.pipeline.campaign import check_campaign
 
     with pytest.raises(InputError, match=r"^campaign\.processes = 0: must be >= 1"):
         check_campaign(parse(_with(campaign={"vary": "impact.speed", "values": [1e3, 2e3], "processes": 0})))

@@ -32,7 +32,7 @@ from rubblebridge.verify.strength import CollinsIntactProblem
 pytest.importorskip("lammps")
 pytest.importorskip("mpi4py")
 
-from rubblebridge_lammps import engine  # noqa: E402
+from rubblebridge_lammps import engine, smd_stress  # noqa: E402
 
 MU = 0.01   # rho = (1 + MU) rho0
 
@@ -96,7 +96,7 @@ def test_compressed_block_pressure_is_machdyn_tait(tmp_path):
 
 
 def test_compressed_block_check_fails_with_sign_flipped(tmp_path, monkeypatch):
-    monkeypatch.setattr(engine, "MACHDYN_TENSION_POSITIVE", False)
+    monkeypatch.setattr(smd_stress, "MACHDYN_TENSION_POSITIVE", False)
     snaps, _ = _run(_block(), tmp_path / "a", t_end=1e-4, n_snapshots=1)
     assert snaps[-1].pressure.max() < 0
     with pytest.raises(AssertionError):
@@ -158,7 +158,7 @@ def test_uniaxial_deviator_is_machdyn_stress_tensor(tmp_path, monkeypatch):
     sel = pr.interior
     K_eff = OLIVINE.rho0 * OLIVINE.C1**2 * 1.5      # Tait dp/dmu at p = 3.2 GPa: K (rho/rho0)^(n-1) < 1.5 K
     for s, r in zip(snaps[1:], raw[1:]):
-        p_c, S_c = engine.machdyn_stress(r)
+        p_c, S_c = smd_stress.machdyn_stress(r)
         scale = max(1.0, float(np.abs(s.deviatoric_stress[sel]).max()))
         assert np.abs(S_c[sel] - s.deviatoric_stress[sel]).max() <= 1e-9 * scale
         assert np.abs(p_c[sel] - s.pressure[sel]).max() <= K_eff * pr.eps_dot0 * dt_max

@@ -1,6 +1,8 @@
-"""The host's shape, as issue #15 states it: no import cycle between host modules, no host
-module over 450 lines, and no host module naming a default plugin (its package or a backend
-name it registers). Each check is shown to fail on a constructed bad case."""
+"""The host's shape (issues #15, #25): no import cycle between host modules counting every kind
+of import, no host module over 450 lines and no function over 120, no host module naming a
+default plugin (its package or a backend name it registers), and the stage modules of the
+pipeline never reach into the scheduler's private names. Each check is shown to fail on a
+constructed bad case."""
 
 from __future__ import annotations
 
@@ -8,10 +10,16 @@ import ast
 import importlib.metadata as md
 from pathlib import Path
 
-import pytest
+from structure import cycles, function_lengths, import_graph, long_functions, long_modules, package_modules, \
+    private_attributes
 
 HOST = Path(__file__).resolve().parents[1] / "rubblebridge"
 MAX_LINES = 450
+MAX_FUNCTION_LINES = 120
+#: the pipeline's stage modules: they get a StageServices and never touch the scheduler (Run)
+STAGE_MODULES = ("rubblebridge.pipeline.stages", "rubblebridge.pipeline.impact", "rubblebridge.pipeline.analyse",
+                 "rubblebridge.pipeline.reaccumulation", "rubblebridge.pipeline.services")
+SCHEDULER = ("rubblebridge.pipeline.run", "rubblebridge.run")
 
 #: (module, string) pairs that equal a default backend name by coincidence, with the reason
 ALLOWED = {
@@ -21,86 +29,32 @@ ALLOWED = {
 
 
 def host_modules(root: Path = HOST) -> dict[str, Path]:
-    mods = {}
-    for p in sorted(root.rglob("*.py")):
-        parts = list(p.relative_to(root.parent).with_suffix("").parts)
-        if parts[-1] == "__init__":
-            parts = parts[:-1]
-        mods[".".join(parts)] = p
-    return mods
+    return package_modules(root)
 
 
-def _type_checking_nodes(tree: ast.AST) -> set[int]:
-    skip: set[int] = set()
+def run_private_names() -> set[str]:
+    """The private names of the scheduler: its methods and the attributes it sets on self."""
+    from rubblebridge.pipeline.run import Run
+
+    names = {n for n in vars(Run) if n.startswith("_") and not n.startswith("__")}
+    tree = ast.parse((HOST / "pipeline" / "run.py").read_text())
     for n in ast.walk(tree):
-        if isinstance(n, ast.If) and "TYPE_CHECKING" in ast.unparse(n.test):
-            skip.update(id(c) for c in ast.walk(n))
-    return skip
+        if (isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name) and n.value.id == "self"
+                and n.attr.startswith("_") and not n.attr.startswith("__")):
+            names.add(n.attr)
+    return names
 
 
-def import_graph(mods: dict[str, Path]) -> dict[str, set[str]]:
-    """Module -> host modules it imports, at module level or inside functions (runtime
-    imports only: ``if TYPE_CHECKING`` blocks are left out)."""
-    graph: dict[str, set[str]] = {}
-    for m, p in mods.items():
-        tree = ast.parse(p.read_text())
-        pkg = m.split(".") if p.name == "__init__.py" else m.split(".")[:-1]
-        skip = _type_checking_nodes(tree)
-        deps: set[str] = set()
-        for n in ast.walk(tree):
-            if id(n) in skip:
-                continue
-            if isinstance(n, ast.Import):
-                deps.update(a.name for a in n.names if a.name in mods)
-            elif isinstance(n, ast.ImportFrom):
-                base = pkg[:len(pkg) - n.level + 1] if n.level else []
-                name = ".".join(base + [n.module]) if n.module else ".".join(base)
-                if n.level == 0:
-                    name = n.module or ""
-                if name not in mods:
-                    continue
-                for a in n.names:
-                    full = f"{name}.{a.name}"
-                    deps.add(full if full in mods else name)
-        deps.discard(m)
-        graph[m] = deps
-    return graph
-
-
-def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """Strongly connected components with more than one module (Tarjan)."""
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    stack: list[str] = []
-    on: set[str] = set()
-    out: list[list[str]] = []
-    counter = [0]
-
-    def visit(v: str) -> None:
-        index[v] = low[v] = counter[0]
-        counter[0] += 1
-        stack.append(v)
-        on.add(v)
-        for w in sorted(graph.get(v, ())):
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            comp = []
-            while True:
-                w = stack.pop()
-                on.discard(w)
-                comp.append(w)
-                if w == v:
-                    break
-            if len(comp) > 1:
-                out.append(sorted(comp))
-
-    for v in sorted(graph):
-        if v not in index:
-            visit(v)
+def stage_problems(mods: dict[str, Path], private: set[str]) -> list[str]:
+    """Stage modules that import the scheduler or use one of its private names."""
+    graph = import_graph(mods)
+    attrs = private_attributes(mods)
+    out = []
+    for m in STAGE_MODULES:
+        if m not in mods:
+            continue
+        out += [f"{m} imports {d}" for d in sorted(graph[m] & set(SCHEDULER))]
+        out += [f"{m} uses {a}" for a in sorted(attrs[m] & private)]
     return out
 
 
@@ -146,12 +100,26 @@ def named_defaults(mods: dict[str, Path], packages: set[str], names: set[str]) -
 
 
 def test_no_import_cycle_between_host_modules():
-    assert cycles(import_graph(host_modules())) == []
+    graph = import_graph(host_modules())
+    assert cycles(graph) == []
+    # not vacuous: the scheduler imports the stages, the archive its trajectory half
+    assert "rubblebridge.pipeline.stages" in graph["rubblebridge.pipeline.run"]
+    assert "rubblebridge.archive.trajectory" in graph["rubblebridge.archive.store"]
 
 
 def test_no_host_module_over_450_lines():
-    long = {m: len(p.read_text().splitlines()) for m, p in host_modules().items()}
-    assert {m: n for m, n in long.items() if n > MAX_LINES} == {}
+    assert long_modules(host_modules(), MAX_LINES) == {}
+
+
+def test_no_host_function_over_120_lines():
+    assert long_functions(host_modules(), MAX_FUNCTION_LINES) == {}
+    assert max(function_lengths(host_modules()).values()) > 50    # the count sees real functions
+
+
+def test_the_stage_modules_never_touch_the_scheduler():
+    private = run_private_names()
+    assert {"_ensure", "_begin", "_finish", "_cache"} <= private
+    assert stage_problems(host_modules(), private) == []
 
 
 def test_no_host_module_names_a_default_plugin():
@@ -163,14 +131,21 @@ def test_no_host_module_names_a_default_plugin():
 def test_checks_fail_on_bad_cases(tmp_path):
     """Each structural check fails on a constructed tree that breaks it."""
     pkg = tmp_path / "rubblebridge"
-    pkg.mkdir()
+    (pkg / "pipeline").mkdir(parents=True)
     (pkg / "__init__.py").write_text("")
+    (pkg / "pipeline" / "__init__.py").write_text("")
     (pkg / "a.py").write_text("def f():\n    from . import b\n")
-    (pkg / "b.py").write_text("from .a import f\n")
+    (pkg / "b.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .a import f\n")
     (pkg / "c.py").write_text('"""doc naming kdtree is fine"""\nX = "kdtree"\nimport rubblebridge_lammps\n')
+    (pkg / "pipeline" / "run.py").write_text("class Run:\n    def _ensure(self):\n        pass\n")
+    (pkg / "pipeline" / "impact.py").write_text("from .run import Run\n\ndef stage(run):\n    return run._ensure()\n")
     mods = host_modules(pkg)
-    assert cycles(import_graph(mods)) == [["rubblebridge.a", "rubblebridge.b"]]
+    assert cycles(import_graph(mods)) == [["rubblebridge.a", "rubblebridge.b"]]   # closed by TYPE_CHECKING
     bad = named_defaults(mods, {"rubblebridge_lammps"}, {"kdtree"})
     assert sorted(b.split(": ", 1)[1] for b in bad) == ["'kdtree'", "import rubblebridge_lammps"]
+    assert stage_problems(mods, {"_ensure"}) == ["rubblebridge.pipeline.impact imports rubblebridge.pipeline.run",
+                                                 "rubblebridge.pipeline.impact uses _ensure"]
     (pkg / "d.py").write_text("x = 1\n" * (MAX_LINES + 1))
-    assert len((pkg / "d.py").read_text().splitlines()) > MAX_LINES
+    assert long_modules(host_modules(pkg), MAX_LINES) == {"rubblebridge.d": MAX_LINES + 1}
+    (pkg / "e.py").write_text("def f():\n" + "    x = 1\n" * MAX_FUNCTION_LINES)
+    assert long_functions(host_modules(pkg), MAX_FUNCTION_LINES) == {"rubblebridge.e:1 f": MAX_FUNCTION_LINES + 1}

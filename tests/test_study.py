@@ -54,7 +54,7 @@ def test_members_are_the_product_of_the_axes_in_order():
 
 
 def test_a_campaign_file_is_a_study_with_one_series_and_keeps_its_member_names():
-    from rubblebridge.analysis.campaign import Campaign
+    from rubblebridge.pipeline.campaign import Campaign
 
     data = _base()
     data["campaign"] = {"vary": "impact.speed", "values": [300.0, 1000.0, 2000.0], "processes": 2, "name": "c"}

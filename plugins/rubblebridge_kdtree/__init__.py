@@ -67,7 +67,7 @@ Algorithm (numba, parallel over leaves, ``cache=True``, no jitclass):
   ``n_reuses``, ``last_excursion`` (the largest, escapees included) and
   ``last_direct`` (escapees) report what happened; the result then equals
   :func:`evaluate_lists` over the kept lists with the escapees' masses set to 0,
-  plus the direct terms (:func:`_interact.add_direct`).
+  plus the direct terms (:func:`_sums.add_direct`).
 * **Targets** (:meth:`KDTreeGravity.compute_on`, ``evaluate(..., targets=)``): the
   tree is built over all particles, but only the leaves that hold a target are
   walked (their groups' phase 1 included), and in them only the targets are summed
@@ -302,16 +302,16 @@ def evaluate_lists(tree: Tree, lists: Lists, x: np.ndarray, m: np.ndarray,
     moments recomputed from positions x (N, 3) m and masses m (N,) kg.
     Returns accelerations (N, 3) m s^-2 and potentials (N,) J/kg (0 outside
     ``leafmask``, default every leaf)."""
-    from . import _interact, _tree
+    from . import _sums, _tree
 
     mscale = _mass_scale(m)
     P, ms = _tree.gather(tree.scaled(x), m / mscale, tree.idx)
     node = _tree.moments(P, ms, tree.lo, tree.hi, tree.box, tree.depth, False)[0]
     mask = all_leaves(tree) if leafmask is None else leafmask
-    acc, pot = _interact.eval_lists(P, ms, tree.idx, tree.lo, tree.hi, node, tree.depth,
-                                    options.softening / tree.scale**2, options.quadrupole,
-                                    lists.pp_ptr, lists.pp, lists.pc_ptr, lists.pc, _nthreads(), mask,
-                                    np.ones(tree.n, dtype=np.uint8))
+    acc, pot = _sums.eval_lists(P, ms, tree.idx, tree.lo, tree.hi, node, tree.depth,
+                                options.softening / tree.scale**2, options.quadrupole,
+                                lists.pp_ptr, lists.pp, lists.pc_ptr, lists.pc, _nthreads(), mask,
+                                np.ones(tree.n, dtype=np.uint8))
     return _finish(acc, pot, tree.scale, mscale, options)
 
 
@@ -363,7 +363,7 @@ class KDTreeGravity(GravityBackend):
         return acc[tg], pot[tg]
 
     def _compute(self, x, m, targets=None):
-        from . import _interact
+        from . import _sums
 
         n = x.shape[0]
         if n == 0:
@@ -372,8 +372,8 @@ class KDTreeGravity(GravityBackend):
         mscale = _mass_scale(m)
         t, P, ms = build_tree(x, m / mscale, o)
         mask, pm = target_masks(t, targets)
-        acc, pot, npp, npc = _interact.fused(P, ms, t.idx, t.lo, t.hi, t.node, t.wk, t.ctr, t.rcell, t.depth,
-                                             o.softening / t.scale**2, o.quadrupole, _nthreads(), mask, pm)
+        acc, pot, npp, npc = _sums.fused(P, ms, t.idx, t.lo, t.hi, t.node, t.wk, t.ctr, t.rcell, t.depth,
+                                         o.softening / t.scale**2, o.quadrupole, _nthreads(), mask, pm)
         self.last_stats = self._stats(t, npp, npc, mask)
         return _finish(acc, pot, t.scale, mscale, o)
 
@@ -427,7 +427,7 @@ class KDTreeGravity(GravityBackend):
         mscale = _mass_scale(m)
         m = m / mscale
         if (o.reuse and self.tree is not None and self.tree.n == n and self._served < o.n_steps):
-            from . import _interact, _tree
+            from . import _sums, _tree
 
             tr = self.tree
             P, ms = _tree.gather(tr.scaled(x), m, tr.idx)
@@ -443,24 +443,24 @@ class KDTreeGravity(GravityBackend):
                 mask, pm = target_masks(tr, targets)
                 L = self._lists_for(tr, mask)
                 zeta = o.softening / tr.scale**2
-                acc, pot = _interact.eval_lists(P, mt, tr.idx, tr.lo, tr.hi, node, tr.depth, zeta, o.quadrupole,
-                                                L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask, pm)
+                acc, pot = _sums.eval_lists(P, mt, tr.idx, tr.lo, tr.hi, node, tr.depth, zeta, o.quadrupole,
+                                            L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask, pm)
                 if len(esc):
-                    _interact.add_direct(P, ms, tr.idx, tr.lo, tr.hi, tr.depth, mask, esc, zeta, acc, pot, pm)
+                    _sums.add_direct(P, ms, tr.idx, tr.lo, tr.hi, tr.depth, mask, esc, zeta, acc, pot, pm)
                 acc, pot = _finish(acc, pot, tr.scale, mscale, o)
                 self.last_direct = len(esc)
                 reused = True
                 self._served += 1
                 self.n_reuses += 1
         if not reused:
-            from . import _interact
+            from . import _sums
 
             tr, P, ms = build_tree(x, m, o)
             mask, pm = target_masks(tr, targets)
             L = self._make_lists(tr, mask)
-            acc, pot = _interact.eval_lists(P, ms, tr.idx, tr.lo, tr.hi, tr.node, tr.depth,
-                                            o.softening / tr.scale**2, o.quadrupole,
-                                            L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask, pm)
+            acc, pot = _sums.eval_lists(P, ms, tr.idx, tr.lo, tr.hi, tr.node, tr.depth,
+                                        o.softening / tr.scale**2, o.quadrupole,
+                                        L.pp_ptr, L.pp, L.pc_ptr, L.pc, _nthreads(), mask, pm)
             acc, pot = _finish(acc, pot, tr.scale, mscale, o)
             self.tree, self.lists, self.listed = (tr, L, mask) if o.reuse else (None, None, None)
             self._served = 1

@@ -1,10 +1,6 @@
-"""The run loop shared by ``lammps-smd`` and ``lammps-peri`` (LAMMPS Python API).
-
-One :class:`Session` per run: a LAMMPS instance on MPI.COMM_WORLD whose stdout
-(MACHDYN prints with printf even with ``-screen none``) is captured at fd level
-into ``workdir/lammps.out``; the LAMMPS log goes to ``workdir/log.lammps``. Both
-end up in ``SolverResult.log``. Every command goes through :meth:`Session.cmd`,
-which turns a LAMMPS error into :class:`SolverError` quoting the command.
+"""The run loop shared by ``lammps-smd`` and ``lammps-peri`` (LAMMPS Python API, one
+:class:`~.session.Session` per run; MACHDYN's stress read back by :mod:`.smd_stress`; restarts
+by :mod:`.restart_state`).
 
 Time: MACHDYN's ``fix smd/adjust_dt`` changes dt every step, which makes
 thermo ``time`` wrong; the elapsed time is the fix's scalar (it accumulates
@@ -13,202 +9,29 @@ dt). PERI runs a fixed dt and t = step * dt.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from rubblebridge.backends import GravityBackend, StageContext
 from rubblebridge.errors import InputError, SolverError
-from rubblebridge.model import FLAG_ERODED, ImpactSetup, Snapshot, SolverResult
+from rubblebridge.model import ImpactSetup, Snapshot, SolverResult
 from rubblebridge.progress import SimTimeBar
 
 from . import _mpi, script
 from .capture import fd_capture
-from .gravity import GravityCoupler
+from .gravity import GravityCoupler, raise_gravity_error
 from .materials import failure_strain
+from .restart_state import prepare_files, restart_name, save_state
+from .session import Session, attach_gravity, emit_snapshot, gather_by_tag
+from .smd_stress import det_f_from_green_strain, machdyn_stress, ulsph_stress
 
 log = logging.getLogger("rubblebridge.lammps")
 
-RESTART_STATE = "restart_state.json"
 FRACTURE_FIX = "rbbonds"
-
-
-class Session:
-    """A LAMMPS instance with captured output and SolverError on failure."""
-
-    def __init__(self, workdir: Path):
-        self.workdir = Path(workdir)
-        self.workdir.mkdir(parents=True, exist_ok=True)
-        self.out = self.workdir / "lammps.out"
-        self.logfile = self.workdir / "log.lammps"
-        self.rank, self.size = _mpi.rank_size()
-        lammps = _mpi.lammps_module()
-        args = ["-screen", "none", "-log", str(self.logfile), "-nocite"]
-        with fd_capture(self.out):
-            comm = _mpi.comm()
-            self.lmp = lammps.lammps(cmdargs=args, comm=comm) if comm is not None else lammps.lammps(cmdargs=args)
-        self.history: list[str] = []
-
-    def cmd(self, c: str) -> None:
-        self.history.append(c)
-        log.debug("rank %d: %s", self.rank, c[:200])
-        try:
-            with fd_capture(self.out):
-                self.lmp.command(c)
-        except Exception as e:  # LAMMPS raises a plain Exception with "ERROR: ..."
-            msg = str(e).strip()
-            raise SolverError(f"LAMMPS command failed: {c!r}: {msg}") from None
-
-    def cmds(self, cs: list[str]) -> None:
-        for c in cs:
-            self.cmd(c)
-
-    # -- state -------------------------------------------------------------------------
-    def natoms(self) -> int:
-        return int(self.lmp.get_natoms())
-
-    def nlocal(self) -> int:
-        return int(self.lmp.extract_setting("nlocal"))
-
-    def atom(self, name: str, cols: int = 1) -> np.ndarray:
-        a = self.lmp.numpy.extract_atom(name)
-        n = self.nlocal()
-        if a is None:
-            raise SolverError(f"LAMMPS has no per-atom property {name!r}")
-        a = np.array(a[:n], copy=True)
-        return a.reshape(n, cols) if cols > 1 else a.reshape(n)
-
-    def compute_atom(self, cid: str) -> np.ndarray:
-        lammps = _mpi.lammps_module()
-        with fd_capture(self.out):
-            a = self.lmp.numpy.extract_compute(cid, lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_VECTOR)
-        return np.array(a[: self.nlocal()], copy=True)
-
-    def compute_array(self, cid: str) -> np.ndarray:
-        lammps = _mpi.lammps_module()
-        with fd_capture(self.out):
-            a = self.lmp.numpy.extract_compute(cid, lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_ARRAY)
-        return np.array(a[: self.nlocal()], copy=True)
-
-    def fix_scalar(self, fid: str) -> float:
-        lammps = _mpi.lammps_module()
-        return float(self.lmp.numpy.extract_fix(fid, lammps.LMP_STYLE_GLOBAL, lammps.LMP_TYPE_SCALAR))
-
-    def step(self) -> int:
-        return int(self.lmp.extract_global("ntimestep"))
-
-    def dt(self) -> float:
-        return float(self.lmp.extract_global("dt"))
-
-    def thermo(self, key: str) -> float:
-        with fd_capture(self.out):
-            return float(self.lmp.get_thermo(key))
-
-    def text(self) -> str:
-        parts = []
-        for p in (self.out, self.logfile):
-            if p.exists():
-                parts.append(f"===== {p.name} =====\n" + p.read_text(errors="replace"))
-        return "\n".join(parts)
-
-    def close(self) -> None:
-        try:
-            with fd_capture(self.out):
-                self.lmp.close()
-        except Exception:  # pragma: no cover - closing a failed instance
-            pass
-
-
-def _det_f_from_green_strain(E6: np.ndarray) -> np.ndarray:
-    """det F = sqrt(det(2E + I)) from TLSPH's Green-Lagrange strain (xx, yy, zz, xy, xz, yz)."""
-    n = E6.shape[0]
-    C = np.empty((n, 3, 3))
-    xx, yy, zz, xy, xz, yz = (E6[:, k] for k in range(6))
-    C[:, 0, 0], C[:, 1, 1], C[:, 2, 2] = 1 + 2 * xx, 1 + 2 * yy, 1 + 2 * zz
-    C[:, 0, 1] = C[:, 1, 0] = 2 * xy
-    C[:, 0, 2] = C[:, 2, 0] = 2 * xz
-    C[:, 1, 2] = C[:, 2, 1] = 2 * yz
-    d = np.linalg.det(C)
-    return np.where(d > 0, np.sqrt(np.abs(d)), 1.0)
-
-
-#: MACHDYN's Cauchy stress is tension positive: sigma = -p I + S (pair_smd_ulsph.cpp
-#: AssembleStressTensor; TLSPH the same); tests/test_smd_stress.py flips this to show its checks fail
-MACHDYN_TENSION_POSITIVE = True
-
-
-def machdyn_stress(sig: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(p, S) from MACHDYN's per-atom Cauchy stress columns xx yy zz xy xz yz (N, >= 6), Pa
-    (``compute smd/tlsph/stress``): p = -tr(sigma) / 3 (compression positive, the host's
-    convention) and the deviator S = sigma + p I (N, 3, 3), ``Snapshot.deviatoric_stress``."""
-    sign = 1.0 if MACHDYN_TENSION_POSITIVE else -1.0
-    n = sig.shape[0]
-    T = np.empty((n, 3, 3))
-    T[:, 0, 0], T[:, 1, 1], T[:, 2, 2] = sig[:, 0], sig[:, 1], sig[:, 2]
-    T[:, 0, 1] = T[:, 1, 0] = sig[:, 3]
-    T[:, 0, 2] = T[:, 2, 0] = sig[:, 4]
-    T[:, 1, 2] = T[:, 2, 1] = sig[:, 5]
-    T *= sign
-    p = -np.trace(T, axis1=1, axis2=2) / 3.0
-    return p, T + p[:, None, None] * np.eye(3)
-
-
-def ulsph_stress(rho: np.ndarray, types: np.ndarray, dev6: np.ndarray, layout) -> tuple[np.ndarray, np.ndarray]:
-    """(p, S) of ULSPH, Pa: p = MACHDYN's EOS of each type (``*EOS_TAIT`` (rho0 c0^2 / n)
-    ((rho/rho0)^n - 1) or ``*EOS_LINEAR`` rho0 c0^2 (rho/rho0 - 1), parameters read back from the
-    pair_coeff lines) at MACHDYN's density rmass / vfrac, the expression AssembleStressTensor
-    evaluates; S = MACHDYN's stored deviator (atom ``smd_stress``: xx xy xz yy yz zz). Not the
-    ``smd/ulsph/stress`` compute: with *GRADIENT_CORRECTION it holds sigma K (K the kernel-gradient
-    correction matrix, 1.058 sigma on the h = 1.3 dx lattice)."""
-    sign = 1.0 if MACHDYN_TENSION_POSITIVE else -1.0
-    nt = layout.ntypes
-    rho0, c0, expo = np.ones(nt + 1), np.zeros(nt + 1), np.zeros(nt + 1)
-    for line in layout.coeffs:
-        f = line.split()
-        if f[0] != f[1] or "*COMMON" not in f:
-            continue
-        t, k = int(f[0]), f.index("*COMMON")
-        rho0[t], c0[t] = float(f[k + 1]), float(f[k + 2])
-        if "*EOS_TAIT" in f:
-            expo[t] = float(f[f.index("*EOS_TAIT") + 1])
-    t = np.clip(types, 1, nt)
-    r, K, ex = rho / rho0[t], rho0[t] * c0[t] ** 2, expo[t]
-    tait = ex > 0
-    p = np.where(tait, K / np.where(tait, ex, 1.0) * (r ** np.where(tait, ex, 1.0) - 1.0), K * (r - 1.0))
-    S = np.empty((rho.shape[0], 3, 3))
-    for (a, b), col in zip(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), range(6)):
-        S[:, a, b] = S[:, b, a] = dev6[:, col]
-    return sign * p, sign * S
-
-
-def gather_by_tag(session: Session, arrays: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray] | None:
-    """Local per-atom arrays -> full arrays ordered by atom id (rank 0; None elsewhere).
-
-    Adds ``present`` (bool): atoms LAMMPS still has (lost atoms are absent)."""
-    tag = session.atom("id").astype(np.int64)
-    comm = _mpi.comm()
-    if comm is not None and comm.Get_size() > 1:
-        parts = comm.gather((tag, arrays), root=0)
-        if comm.Get_rank() != 0:
-            return None
-    else:
-        parts = [(tag, arrays)]
-    out: dict[str, np.ndarray] = {}
-    present = np.zeros(n, bool)
-    for t, arrs in parts:
-        idx = t - 1
-        present[idx] = True
-        for k, a in arrs.items():
-            if k not in out:
-                out[k] = np.zeros((n, *a.shape[1:]), a.dtype)
-            out[k][idx] = a
-    out["present"] = present
-    return out
 
 
 class Runner:
@@ -241,7 +64,7 @@ class Runner:
         every = self.o.restart_every
         if every and k % every:
             return
-        name = f"restart.{self.s.step()}.lammps"
+        name = restart_name(self.s.step())
         self.s.cmd(f"write_restart {self._rank0_workdir / name}")
         if self.rank == 0:
             st = {"file": name, "k": k, "time": self.elapsed(), "step": self.s.step(),
@@ -249,12 +72,7 @@ class Runner:
                   "step0": self.step0,
                   # observables and counters so far: a resumed run continues them (rubblebridge, not LAMMPS)
                   "series": self.series, "counters": self._counters()}
-            tmp = self.workdir / (RESTART_STATE + ".tmp")
-            tmp.write_text(json.dumps(st))
-            tmp.replace(self.workdir / RESTART_STATE)
-            for old in self._rank0_workdir.glob("restart.*.lammps"):  # keep the newest only
-                if old.name != name:
-                    old.unlink(missing_ok=True)
+            save_state(self.workdir, self._rank0_workdir, name, st)
 
     # -- main --------------------------------------------------------------------------
     def run(self) -> SolverResult:
@@ -283,9 +101,7 @@ class Runner:
         self.coupler = None
         if self.gravity is not None:
             self.coupler = GravityCoupler(s, self.gravity, self.engine, self.n, time_fn=self.elapsed)
-            s.cmd(f"fix {script.GRAVITY_FIX} all external pf/callback {o.gravity_every} 1")
-            s.cmd(f"fix_modify {script.GRAVITY_FIX} energy yes")
-            s.lmp.set_fix_external_callback(script.GRAVITY_FIX, self.coupler, None)
+            attach_gravity(s, self.coupler, o.gravity_every)
         self.t_offset = 0.0
         self.step0 = 0
         k = 1
@@ -442,7 +258,7 @@ class Runner:
         arrs = {"x": s.atom("x", 3), "v": s.atom("v", 3), "type": s.atom("type").astype(np.int64)}
         if self.engine == "smd":
             if self.layout.pair == "tlsph":  # current density = m / (V0 det F)
-                detf = _det_f_from_green_strain(s.compute_array("rbstrain")) if s.step() > 0 else None
+                detf = det_f_from_green_strain(s.compute_array("rbstrain")) if s.step() > 0 else None
                 if detf is None:
                     detf = np.ones(s.nlocal())
                 arrs["rho"] = s.atom("rmass") / (s.atom("vfrac") * detf)
@@ -577,54 +393,6 @@ class Runner:
         # e_bonds_J: the intact bonds' energy by the pair's expression (equals e_int_J without contacts)
         return {"e_fracture_J": vec(0), "e_fracture_stored_J": vec(1), "n_bonds_broken": vec(2),
                 "e_bonds_J": vec(3)}
-
-
-def prepare_files(setup: ImpactSetup, layout: script.Layout, workdir: Path, resume: bool,
-                  box_padding: float) -> tuple[dict[str, Any] | None, Path, Path]:
-    """(restart state or None, data file, rank 0's workdir) for a run in ``workdir``: the state of
-    the newest restart when resuming and its file exists, else the data file written (rank 0).
-    Ranks may have been handed different workdirs (e.g. per-process temp dirs): LAMMPS must read
-    rank 0's files, so rank 0's paths and restart state are used everywhere (collective)."""
-    workdir.mkdir(parents=True, exist_ok=True)
-    state = None
-    p = workdir / RESTART_STATE
-    if resume and p.exists():
-        state = json.loads(p.read_text())
-        if not (workdir / state["file"]).exists():
-            state = None
-    data = workdir / "impact.data"
-    rank, size = _mpi.rank_size()
-    if rank == 0 and state is None:
-        script.write_data(setup, layout, data, box_padding)
-    c = _mpi.comm()
-    if c is not None and size > 1:
-        return c.bcast(state, root=0), Path(c.bcast(str(data), root=0)), Path(c.bcast(str(workdir), root=0))
-    return state, data, workdir
-
-
-def raise_gravity_error(coupler) -> None:
-    """Re-raise, as SolverError, an exception the gravity callback stored (LAMMPS swallows it)."""
-    if coupler is not None and coupler.error is not None:
-        err = coupler.error
-        raise SolverError(f"gravity callback failed at step {coupler.error_step}: "
-                          f"{type(err).__name__}: {err}", step=coupler.error_step) from err
-
-
-def emit_snapshot(ctx: StageContext, size: int, rank: int, snap: Snapshot | None) -> None:
-    """Hand a snapshot to ctx.snapshot_sink. Under MPI the sink runs on rank 0 only (the
-    archive is written once), except a collect-only sink that is safe everywhere — a list's
-    ``append`` or a callable with ``all_ranks = True`` — which gets the snapshot on every rank."""
-    sink = ctx.snapshot_sink
-    if sink is None:
-        return
-    if size > 1:
-        everywhere = isinstance(getattr(sink, "__self__", None), list) or getattr(sink, "all_ranks", False)
-        if everywhere:
-            snap = _mpi.comm().bcast(snap, root=0)
-        elif rank != 0:
-            return
-    if snap is not None:
-        sink(snap)
 
 
 def check_supported(setup: ImpactSetup) -> None:

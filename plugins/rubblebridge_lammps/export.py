@@ -95,16 +95,16 @@ def rubble_export_commands(setup: ImpactSetup, options, *, data_name: str = "imp
                            n_steps: int | None = None) -> tuple[list[str], script.Layout]:
     """lammps-rubble: the plugin lands exactly on every snapshot time (fix_modify tstop; the run
     stops there), where the script appends a frame to the dump and the time to times.txt."""
-    from . import rubble  # noqa: PLC0415
+    from . import rubble_script as rs  # noqa: PLC0415
 
-    layout = rubble.make_layout(setup, options)
-    c = rubble.setup_commands(setup, layout, options, data_name, f"./{rubble.PLUGIN_NAME}")
-    c.append(rubble.fix_command(setup, options))
-    fcols = " ".join(f"f_{rubble.FIX}[{rubble.COL[k] + 1}]" for k in RUBBLE_COLS)
+    layout = rs.make_layout(setup, options)
+    c = rs.setup_commands(setup, layout, options, data_name, f"./{rs.PLUGIN_NAME}")
+    c.append(rs.fix_command(setup, options))
+    fcols = " ".join(f"f_{rs.FIX}[{rs.COL[k] + 1}]" for k in RUBBLE_COLS)
     cols = f"id type mass x y z vx vy vz {fcols}"
     first = f"write_dump all custom {DUMP_NAME} {cols} modify sort id format float %.17g"
     dump = f"{first} append yes"
-    c += [f"variable rbt equal f_{rubble.FIX}[1]",
+    c += [f"variable rbt equal f_{rs.FIX}[1]",
           "thermo_style custom step dt v_rbt", "thermo_modify lost ignore norm no flush yes", "thermo 100",
           "run 0 post no", first, f"print \"${{rbt}}\" file {TIMES_NAME} screen no"]
     if n_steps is not None:
@@ -112,7 +112,7 @@ def rubble_export_commands(setup: ImpactSetup, options, *, data_name: str = "imp
     else:
         t_snap = options.t_end / options.n_snapshots
         for k in range(1, options.n_snapshots + 1):
-            c += [f"fix_modify {rubble.FIX} tstop {script._f(k * t_snap)}",
+            c += [f"fix_modify {rs.FIX} tstop {script._f(k * t_snap)}",
                   f"run {options.max_steps} pre no post no", dump,
                   f"print \"${{rbt}}\" append {TIMES_NAME} screen no"]
     c.append(f"write_dump all custom final.lammpstrj {cols} modify sort id format float %.17g")
@@ -224,9 +224,10 @@ def _copy_plugin(out: Path) -> list[Path]:
     on another machine against that machine's LAMMPS)."""
     import shutil  # noqa: PLC0415
 
-    from . import build, rubble  # noqa: PLC0415
+    from . import build  # noqa: PLC0415
+    from .rubble_script import PLUGIN_NAME  # noqa: PLC0415
 
-    so = out / rubble.PLUGIN_NAME
+    so = out / PLUGIN_NAME
     shutil.copy2(build.plugin_path(), so)
     src = out / "src"
     src.mkdir(exist_ok=True)
@@ -304,7 +305,7 @@ def read_dumps(dump_paths: Iterable[str | Path]) -> list[Snapshot]:
                 sig = [f"c_{script.STRESS_COMPUTE}[{k}]" for k in range(1, 7)]
                 p = dev = None
                 if sig[0] in d:       # TLSPH: MACHDYN's Cauchy stress -> host p, S
-                    from .engine import machdyn_stress  # noqa: PLC0415
+                    from .smd_stress import machdyn_stress  # noqa: PLC0415
 
                     p, dev = machdyn_stress(np.stack([d[c] for c in sig], 1))
                 snaps.append(Snapshot(step=step, time=t, position=x, velocity=v, density=d["c_rbrho"],
@@ -326,7 +327,7 @@ def _dump_text(setup: ImpactSetup, layout: script.Layout, options, dump_every: i
 
 
 def _rubble_col_numbers() -> list[int]:
-    from .rubble import COL  # noqa: PLC0415
+    from .rubble_script import COL  # noqa: PLC0415
 
     return [COL[k] + 1 for k in RUBBLE_COLS]
 

@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 
+from rubblebridge.errors import SolverError
 from rubblebridge.threads import numba_threads_at_most
 
 from . import _mpi, script
@@ -198,3 +199,11 @@ class GravityCoupler:
         if self.size > 1:
             return float(self.comm.allreduce(self._local_energy))
         return self._local_energy
+
+
+def raise_gravity_error(coupler) -> None:
+    """Re-raise, as SolverError, an exception the gravity callback stored (LAMMPS swallows it)."""
+    if coupler is not None and coupler.error is not None:
+        err = coupler.error
+        raise SolverError(f"gravity callback failed at step {coupler.error_step}: "
+                          f"{type(err).__name__}: {err}", step=coupler.error_step) from err

@@ -118,7 +118,7 @@ class LammpsRubbleOptions(LammpsCommonOptions):
                                    doc="held self-gravity: target mass-weighted rms error of the applied field "
                                        "(relative to the body's surface gravity G M / R^2); the intervals between "
                                        "evaluations aim the measured error at 0.75 of this, partial re-evaluations "
-                                       "start when the estimate exceeds 0.7 of it (rubble.py)",
+                                       "start when the estimate exceeds 0.7 of it (held_gravity.py)",
                                    unit="1")
     gravity_near: float = opt(2.0, ge=0.0, le=2.0,
                               doc="self-gravity split radius rc (in h_min, <= 2: inside the neighbour list): the "

@@ -67,28 +67,12 @@ def calibrate_scale(t: np.ndarray, n_void: int, k_max: float) -> float:
     return min(k, k_max)
 
 
-def fill_lattice(excised, material, o, rng: np.random.Generator, *,
-                 profile_fn: Callable | None = None, log: logging.Logger | None = None,
-                 timings: dict | None = None) -> Body:
-    """Fill ``excised.shape`` with SPH particles; see the package docstring. SI units."""
-    log = log or _log
-    tm: dict[str, float] = {} if timings is None else timings
-    t0 = time.perf_counter()
+def _candidate_sites(excised, o, grid: LatticeGrid, profile_fn, tm: dict, t0: float):
+    """The lattice sites that may hold a particle, as flat indices: (flat, f, f_max, pebble_id,
+    contact). rubble: the sites inside the shape and a pebble, each with the profile f of its
+    depth in the pebble that owns it, its pebble id and whether it lies in a contact zone;
+    monoliths: every site inside the shape (f = 1 random removal, 0 solid; no pebble ids)."""
     shape = excised.shape
-    V = float(shape.volume)
-    if not (math.isfinite(V) and V > 0):
-        raise InputError(f"fill: shape volume {V!r} m^3: must be > 0")
-    lo, hi = _bounds(shape)
-    grid = LatticeGrid.covering(lo, hi, o.dx, o.lattice)
-    Vs = grid.site_volume
-    h = o.h
-    n_shape_est = V / Vs
-    if n_shape_est < 100:
-        raise InputError(f"fill.dx = {o.dx}: only ~{n_shape_est:.0f} lattice sites fit the shape "
-                         f"(V = {V:.4g} m^3); must be >= 100 (decrease dx)")
-    if n_shape_est > 5e8:
-        raise InputError(f"fill.dx = {o.dx}: ~{n_shape_est:.3g} lattice sites; at most 5e8 (increase dx)")
-
     pebble_id = contact = None
     if o.body == "rubble":
         if excised.n == 0:
@@ -99,7 +83,7 @@ def fill_lattice(excised, material, o, rng: np.random.Generator, *,
         sx, sy, sz = row_spacings(o.dx, o.lattice)
         centres = np.ascontiguousarray(excised.position, dtype=np.float64)
         radii = np.ascontiguousarray(excised.radius, dtype=np.float64)
-        rho, owner, near = assign_sites(centres, radii, float(h), grid.i0, grid.j0, grid.k0,
+        rho, owner, near = assign_sites(centres, radii, float(o.h), grid.i0, grid.j0, grid.k0,
                                         grid.ni, grid.nj, grid.nk, sx, sy, sz, o.lattice == "hcp")
         tm["assign_s"] = time.perf_counter() - t0
         t1 = time.perf_counter()
@@ -122,14 +106,15 @@ def fill_lattice(excised, material, o, rng: np.random.Generator, *,
         t1 = time.perf_counter()
         flat = inside_flat(grid, shape)
         tm["inside_s"] = time.perf_counter() - t1
-        r = None
         f = np.ones(flat.shape[0]) if o.body == "monolith-random" else np.zeros(flat.shape[0])
         f_max = 1.0
-    n_sites = int(flat.shape[0])
-    if n_sites == 0:
-        raise InputError(f"fill: no lattice site of spacing dx = {o.dx} m lies inside the shape and a pebble")
+    return flat, f, f_max, pebble_id, contact
 
-    t2 = time.perf_counter()
+
+def _calibrate(o, rng: np.random.Generator, f: np.ndarray, f_max: float, n_sites: int, Vs: float, V: float):
+    """The sites kept (module docstring: void iff u / f < k, one uniform u per site) for the
+    requested bulk porosity (monolith-solid: every site): (keep, k, k_max, phi_req, phi_min,
+    phi_max), phi_min / phi_max the achievable range."""
     u = rng.random(n_sites)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(f > 0, u / np.where(f > 0, f, 1.0), np.inf)
@@ -152,16 +137,12 @@ def fill_lattice(excised, material, o, rng: np.random.Generator, *,
             f"fill.bulk_porosity = {phi_req}: not reachable with {what} at dx = {o.dx} m "
             f"(limited by {lim}); achievable range [{phi_min:.4f}, {phi_max:.4f}]")
     k = calibrate_scale(t, n_void, k_max) if o.body != "monolith-solid" else 0.0
-    keep = t >= k
-    n = int(np.count_nonzero(keep))
-    phi = 1.0 - n * Vs / V
-    tm["calibrate_s"] = time.perf_counter() - t2
-    if o.body != "monolith-solid" and abs(phi - phi_req) > o.calibration_tol:
-        raise InputError(f"fill: realised bulk porosity {phi:.5f} misses the request {phi_req} by more "
-                         f"than calibration_tol = {o.calibration_tol} (one site is {Vs / V:.3g} of the "
-                         f"volume; decrease dx)")
+    return t >= k, k, k_max, phi_req, phi_min, phi_max
 
-    t3 = time.perf_counter()
+
+def _particles(grid: LatticeGrid, flat, keep, n: int, material, Vs: float, o, pebble_id, contact):
+    """The kept sites as particles: (x, mass, density, damage, flags, pebble ids, contact
+    particles, particle mass); contact zones per ``o.contact_zones``."""
     x = grid.positions(flat[keep])
     m0 = material.rho0 * Vs
     mass = np.full(n, m0)
@@ -180,7 +161,49 @@ def fill_lattice(excised, material, o, rng: np.random.Generator, *,
         elif o.contact_zones == "density":
             mass[cflag] *= o.contact_density_factor
             dens[cflag] *= o.contact_density_factor
+    return x, mass, dens, damage, flags, pid, n_contact, m0
 
+
+def fill_lattice(excised, material, o, rng: np.random.Generator, *,
+                 profile_fn: Callable | None = None, log: logging.Logger | None = None,
+                 timings: dict | None = None) -> Body:
+    """Fill ``excised.shape`` with SPH particles; see the package docstring. SI units."""
+    log = log or _log
+    tm: dict[str, float] = {} if timings is None else timings
+    t0 = time.perf_counter()
+    shape = excised.shape
+    V = float(shape.volume)
+    if not (math.isfinite(V) and V > 0):
+        raise InputError(f"fill: shape volume {V!r} m^3: must be > 0")
+    lo, hi = _bounds(shape)
+    grid = LatticeGrid.covering(lo, hi, o.dx, o.lattice)
+    Vs = grid.site_volume
+    h = o.h
+    n_shape_est = V / Vs
+    if n_shape_est < 100:
+        raise InputError(f"fill.dx = {o.dx}: only ~{n_shape_est:.0f} lattice sites fit the shape "
+                         f"(V = {V:.4g} m^3); must be >= 100 (decrease dx)")
+    if n_shape_est > 5e8:
+        raise InputError(f"fill.dx = {o.dx}: ~{n_shape_est:.3g} lattice sites; at most 5e8 (increase dx)")
+
+    flat, f, f_max, pebble_id, contact = _candidate_sites(excised, o, grid, profile_fn, tm, t0)
+    n_sites = int(flat.shape[0])
+    if n_sites == 0:
+        raise InputError(f"fill: no lattice site of spacing dx = {o.dx} m lies inside the shape and a pebble")
+
+    t2 = time.perf_counter()
+    keep, k, k_max, phi_req, phi_min, phi_max = _calibrate(o, rng, f, f_max, n_sites, Vs, V)
+    n = int(np.count_nonzero(keep))
+    phi = 1.0 - n * Vs / V
+    tm["calibrate_s"] = time.perf_counter() - t2
+    if o.body != "monolith-solid" and abs(phi - phi_req) > o.calibration_tol:
+        raise InputError(f"fill: realised bulk porosity {phi:.5f} misses the request {phi_req} by more "
+                         f"than calibration_tol = {o.calibration_tol} (one site is {Vs / V:.3g} of the "
+                         f"volume; decrease dx)")
+
+    t3 = time.perf_counter()
+    x, mass, dens, damage, flags, pid, n_contact, m0 = _particles(grid, flat, keep, n, material, Vs, o,
+                                                                  pebble_id, contact)
     n_peb_sites = n_sites if o.body == "rubble" else 0
     summary: dict[str, Any] = {
         "n_particles": n,

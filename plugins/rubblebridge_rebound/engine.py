@@ -78,7 +78,6 @@ Algorithm
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import logging
@@ -96,6 +95,7 @@ from rubblebridge.packing import max_overlap, place_in_sphere, push_apart
 from rubblebridge.pile import (SettleRule, bulk_speed, internal_motion, leaving, pile_diagnostics,  # noqa: F401
                                rattle_energy, segment_speeds)
 
+from .simulation import Settings, accelerations, build, load, read
 from .state import AggregationState
 
 log = logging.getLogger("rubblebridge.aggregate.rebound")
@@ -106,144 +106,11 @@ STATE = "rebound_aggregate_state.npz"
 PILE_PACKING = 0.6
 
 
-@functools.lru_cache(maxsize=16)
-def _restitution_cfunc(e: float):
-    """A C function pointer ``double f(reb_simulation*, double v)`` returning e."""
-    import numba
-    from numba import types
-
-    e = float(e)
-
-    @numba.cfunc(types.float64(types.voidptr, types.float64))
-    def cor(sim, v):  # pragma: no cover - runs inside REBOUND
-        return e
-
-    return cor
-
-
-class TreeGravityForce:
-    """REBOUND ``additional_forces`` callback: the self-gravity of all particles
-    from the ``kdtree`` gravity backend (quadrupole k-D tree, numba), used with
-    ``sim.gravity = "none"``. REBOUND's softening length b maps to the backend's
-    Plummer softening zeta = b^2 (the same force law). The accelerations are
-    assigned (nothing else acts on the pebbles). Exceptions cannot cross
-    REBOUND's C loop: the first one is kept in ``error`` (accelerations are
-    then zero) and re-raised by :meth:`check` after ``sim.steps``."""
-
-    def __init__(self, G: float, softening: float, theta: float):
-        import rubblebridge
-
-        from .collide import particle_columns
-
-        self.backend = rubblebridge.backend("gravity", "kdtree", G=G, softening=softening**2, theta=theta,
-                                            reuse=False)
-        self.columns = particle_columns()
-        self.error: BaseException | None = None
-
-    def __call__(self, simp) -> None:
-        import ctypes
-
-        try:
-            sim = simp.contents
-            n = int(sim.N)
-            c = self.columns
-            buf = np.ctypeslib.as_array(ctypes.cast(sim._particles, ctypes.POINTER(ctypes.c_double)),
-                                        shape=(n * c["stride"],)).reshape(n, c["stride"])
-            acc = buf[:, c["ax"]:c["ax"] + 3]
-            if self.error is None:
-                acc[:] = self.backend.compute(buf[:, c["x"]:c["x"] + 3], buf[:, c["m"]])[0]
-            else:
-                acc[:] = 0.0
-        except BaseException as exc:  # noqa: BLE001 - re-raised by check()
-            if self.error is None:
-                self.error = exc
-
-    def check(self) -> None:
-        """Re-raise what the callback caught: an interrupt as itself (Ctrl-C lands in the
-        callback, the Python code that runs most), anything else as a SolverError."""
-        err = self.error
-        if err is None:
-            return
-        if isinstance(err, (KeyboardInterrupt, SystemExit)):
-            raise err
-        raise SolverError(f"aggregation gravity (kdtree) failed inside REBOUND: {err!r}") from err
-
-
-def _configure(sim, opts, dt: float, resolver) -> TreeGravityForce | None:
-    """Modules and function pointers (needed again after loading a binary).
-    Returns the kdtree gravity callback (None with REBOUND's own gravity); the
-    caller keeps it alive as long as the simulation. ``resolver``: the run's
-    FrictionResolver (one per run, installed on every simulation it builds or
-    loads), or None for REBOUND's frictionless hardsphere."""
-    import rebound
-
-    sim.G = opts.G
-    sim.integrator = "leapfrog"
-    sim.dt = dt
-    if opts.gravity == "kdtree":
-        sim.gravity = "none"
-        force = TreeGravityForce(opts.G, opts.softening, opts.theta)
-        sim.additional_forces = force
-    else:
-        force = None
-        sim.gravity = "tree"
-    sim.collision = "tree"
-    sim.boundary = "open"
-    sim.opening_angle2 = opts.opening_angle**2
-    sim.softening = opts.softening
-    sim.exact_finish_time = 0
-    sim.minimum_collision_velocity = opts.separation_rate / dt
-    if resolver is not None:
-        resolver.install(sim)
-    else:
-        sim.collision_resolve = "hardsphere"
-        cf = _restitution_cfunc(opts.restitution)
-        fp = rebound.simulation.CORFF(cf.address)
-        sim._corfp = fp  # keep the ctypes object alive with the simulation
-        sim._coefficient_of_restitution = fp
-    return force
-
-
-def _build(opts, dt, box, x, v, m, r, t, rand_seed, resolver):
-    import rebound
-
-    sim = rebound.Simulation()
-    sim.root_size = box
-    sim.N_root_x = sim.N_root_y = sim.N_root_z = 1
-    force = _configure(sim, opts, dt, resolver)
-    for i in range(len(m)):
-        sim.add(m=float(m[i]), r=float(r[i]), x=float(x[i, 0]), y=float(x[i, 1]), z=float(x[i, 2]),
-                vx=float(v[i, 0]), vy=float(v[i, 1]), vz=float(v[i, 2]))
-    sim.t = t
-    sim.rand_seed = int(rand_seed)
-    return sim, force
-
-
-def _load(path: Path, opts, dt, resolver):
-    import warnings
-
-    import rebound
-
-    with warnings.catch_warnings():  # "reset function pointers": done right below
-        warnings.simplefilter("ignore", RuntimeWarning)
-        sim = rebound.Simulation(str(path))
-    return sim, _configure(sim, opts, dt, resolver)
-
-
-def _read(sim, n):
-    x = np.zeros((n, 3))
-    v = np.zeros((n, 3))
-    sim.serialize_particle_data(xyz=x, vxvyvz=v)
-    return x, v
-
-
-def _accelerations(sim, n: int, columns: dict) -> np.ndarray:
-    """The accelerations (n,3) m/s^2 REBOUND computed in its last step (a copy)."""
-    import ctypes
-
-    buf = np.ctypeslib.as_array(ctypes.cast(sim._particles, ctypes.POINTER(ctypes.c_double)),
-                                shape=(n * columns["stride"],)).reshape(n, columns["stride"])
-    return np.array(buf[:, columns["ax"]:columns["ax"] + 3])
+def _settings(opts) -> Settings:
+    """The REBOUND set-up of an aggregation (:func:`.simulation.configure`)."""
+    return Settings(G=opts.G, gravity=opts.gravity, softening=opts.softening, theta=opts.theta,
+                    opening_angle=opts.opening_angle, restitution=opts.restitution,
+                    separation_rate=opts.separation_rate)
 
 
 def _fingerprint(pebbles, opts, seed) -> str:
@@ -304,6 +171,7 @@ class _Run:
 
     def __init__(self, pebbles, opts, ctx):
         self.opts, self.ctx = opts, ctx
+        self.cfg = _settings(opts)
         self.pebbles_density = float(pebbles.density)
         self.r = np.asarray(pebbles.radius, dtype=np.float64)
         self.m = np.asarray(pebbles.mass, dtype=np.float64)
@@ -328,11 +196,11 @@ class _Run:
 
     # ---------------------------------------------------------------- simulation
     def build(self, x, v, ids, t, seed) -> None:
-        self.sim, self.force = _build(self.opts, self.plan.dt, self.plan.box, x, v, self.m[ids], self.r[ids], t,
-                                      seed, self.resolver)
+        self.sim, self.force = build(self.cfg, self.plan.dt, self.plan.box, x, v, self.m[ids], self.r[ids], t,
+                                     seed, self.resolver)
 
     def load(self, path: Path) -> None:
-        self.sim, self.force = _load(path, self.opts, self.plan.dt, self.resolver)
+        self.sim, self.force = load(path, self.cfg, self.plan.dt, self.resolver)
 
     def start(self) -> AggregationState:
         """A fresh state (random cloud from ``ctx.rng(31)``) or the checkpoint's when resuming."""
@@ -386,10 +254,10 @@ class _Run:
             raise SolverError(f"REBOUND dropped {ids.size - sim.N} pebble(s) at its box boundary; "
                               f"raise aggregator.box_factor (now {opts.box_factor})", step=int(sim.steps_done))
         r, m = self.r[ids], self.m[ids]
-        x, v = _read(sim, ids.size)
+        x, v = read(sim, ids.size)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
             raise SolverError("REBOUND state became non-finite", step=int(sim.steps_done))
-        acc = _accelerations(sim, ids.size, self.columns)
+        acc = accelerations(sim, ids.size, self.columns)
         ov_seg = max_overlap(x, r)
         st.ov_run = max(st.ov_run, ov_seg)
         projected = None
@@ -499,7 +367,7 @@ def run_aggregation(pebbles, opts, ctx) -> Aggregate:
         if not opts.allow_unsettled:
             raise SolverError(msg + "; raise t_max or the thresholds, or set allow_unsettled", step=n_steps)
         log.warning(msg)
-    x, v = _read(sim, st.ids.size)
+    x, v = read(sim, st.ids.size)
     st.x_all[st.ids] = x + st.shift(t_end)
     st.v_all[st.ids] = v + st.frame_v
     run.sim = run.force = None

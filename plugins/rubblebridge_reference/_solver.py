@@ -39,129 +39,24 @@ in by the gravity ramp), so e_tot_J - e_ext_J is the conserved total.
 from __future__ import annotations
 
 import math
-import os
 import time as _time
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from rubblebridge.errors import InputError, SolverError
 from rubblebridge.progress import SimTimeBar
 from rubblebridge.model import ImpactSetup, Snapshot, SolverResult
 from rubblebridge.physics import damage as dmg
-from rubblebridge.physics import eos
 from rubblebridge.physics import fracture as frac
-from rubblebridge.physics import gradient as grad
 from rubblebridge.physics import kernel as kern
-from rubblebridge.physics import strength as stren
 
-SERIES = ("time_s", "dt_s", "mass_kg", "momentum_x_kg_m_s", "momentum_y_kg_m_s", "momentum_z_kg_m_s",
-          "angular_momentum_x_kg_m2_s", "angular_momentum_y_kg_m2_s", "angular_momentum_z_kg_m2_s",
-          "e_kin_J", "e_int_J", "e_grav_J", "e_tot_J", "e_ext_J", "n_eroded")
-CHECKPOINT_PREFIX = "reference-checkpoint-"
-
-
-@dataclass
-class State:
-    """Mutable particle state (SI): the integrator's working arrays."""
-
-    x: np.ndarray        # (N,3) m
-    v: np.ndarray        # (N,3) m/s
-    rho: np.ndarray      # (N,) kg/m^3
-    e: np.ndarray        # (N,) J/kg
-    S: np.ndarray        # (N,3,3) Pa, deviatoric stress
-    eps_p: np.ndarray    # (N,) accumulated plastic strain
-    D: np.ndarray        # (N,) damage
-    eps_geo: np.ndarray  # (N,) geometric strain (erosion)
-    eroded: np.ndarray   # (N,) bool
-
-    KEYS = ("x", "v", "rho", "e", "S", "eps_p", "D", "eps_geo", "eroded")
-
-    def copy(self) -> "State":
-        return State(*(getattr(self, k).copy() for k in self.KEYS))
+from ._checkpoint import Checkpoints
+from ._neighbours import Neighbours
+from ._rates import PairRates
+from ._state import SERIES, Rates, State
 
 
-@dataclass
-class Rates:
-    """Time derivatives at one state, plus what was computed on the way."""
-
-    a: np.ndarray        # (N,3) m/s^2, total
-    drho: np.ndarray
-    de: np.ndarray
-    dS: np.ndarray
-    geo: np.ndarray      # equivalent strain rate, 1/s
-    p: np.ndarray        # pressure used, Pa
-    c: np.ndarray        # longitudinal sound speed, m/s
-    a_grav: np.ndarray | None
-    pot: np.ndarray | None
-    a_damp: np.ndarray | None   # (N,3) damping part of a
-    a_held: np.ndarray | None   # (N_fixed,3) acceleration the held particles would have had
-
-    KEYS = ("a", "drho", "de", "dS", "geo", "p", "c", "a_grav", "pot", "a_damp", "a_held")
-
-
-class Neighbours:
-    """Pair list i < j of active particles within 2 h_ij + skin, with scatter matrices."""
-
-    def __init__(self, dim: int, periodic: np.ndarray, lo: np.ndarray, length: np.ndarray, skin: float):
-        self.dim, self.periodic, self.lo, self.length, self.skin = dim, periodic, lo, length, skin
-        self.n_builds = 0
-
-    def build(self, x: np.ndarray, active: np.ndarray, h: np.ndarray) -> None:
-        n = x.shape[0]
-        idx = np.flatnonzero(active)
-        pts = x[idx, :self.dim] - self.lo[:self.dim]
-        box = np.where(self.periodic[:self.dim], self.length[:self.dim], 0.0)
-        if np.any(box > 0):
-            pts = np.where(box > 0, np.mod(pts, np.where(box > 0, box, 1.0)), pts)
-            pts = np.where((box > 0) & (pts >= box), 0.0, pts)  # mod can round up to L
-        rmax = 2.0 * float(h[idx].max()) + self.skin if idx.size else 0.0
-        if idx.size > 1:
-            tree = cKDTree(pts, boxsize=box if np.any(box > 0) else None)
-            pr = tree.query_pairs(rmax, output_type="ndarray")
-        else:
-            pr = np.zeros((0, 2), dtype=np.intp)
-        i, j = idx[pr[:, 0]], idx[pr[:, 1]]
-        hij = 0.5 * (h[i] + h[j])
-        if i.size:  # keep pairs within their own support + skin
-            dx = self.separation(x, i, j)
-            keep = np.einsum("pk,pk->p", dx, dx) < (2.0 * hij + self.skin) ** 2
-            i, j, hij = i[keep], j[keep], hij[keep]
-        self.i, self.j, self.hij = i, j, hij
-        npair = i.size
-        cols = np.arange(npair)
-        ones = np.ones(npair)
-        self.Si = sp.csr_matrix((ones, (i, cols)), shape=(n, npair))
-        self.Sj = sp.csr_matrix((ones, (j, cols)), shape=(n, npair))
-        self.x_ref = x.copy()
-        self.n_builds += 1
-
-    def separation(self, x: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """x_i - x_j with the minimum image on periodic axes; zero beyond dim."""
-        dx = x[i] - x[j]
-        if self.dim < 3:
-            dx[:, self.dim:] = 0.0
-        for k in np.flatnonzero(self.periodic[:self.dim]):
-            L = self.length[k]
-            dx[:, k] -= L * np.round(dx[:, k] / L)
-        return dx
-
-    def moved(self, x: np.ndarray, active: np.ndarray) -> float:
-        """Largest displacement of an active particle since the build (m)."""
-        d = x - self.x_ref
-        for k in np.flatnonzero(self.periodic):
-            L = self.length[k]
-            d[:, k] -= L * np.round(d[:, k] / L)
-        if self.dim < 3:
-            d[:, self.dim:] = 0.0
-        d2 = np.einsum("ik,ik->i", d, d)[active]
-        return float(np.sqrt(d2.max())) if d2.size else 0.0
-
-
-class ReferenceRun:
+class ReferenceRun(PairRates, Checkpoints):
     """One run of the reference solver on an :class:`ImpactSetup`."""
 
     def __init__(self, setup: ImpactSetup, gravity, ctx, options):
@@ -219,155 +114,6 @@ class ReferenceRun:
         self.series: dict[str, list] = {k: [] for k in SERIES}
         self.e_ext = 0.0
         self.n_fallback = 0
-
-    # ------------------------------------------------------------------ material
-
-    def pressure(self, st: State) -> np.ndarray:
-        """EOS pressure (Pa); fully damaged Collins material carries no tension (with
-        ``grady-kipp`` tension is carried as (1 - D) p)."""
-        p = np.empty(self.n)
-        for mat, ix in self.groups:
-            p[ix] = eos.pressure(st.rho[ix], st.e[ix], mat)
-            if mat.strength == "collins":
-                p[ix] = frac.tension_factor(p[ix], st.D[ix], mat)
-        return p
-
-    def sound_speed(self, st: State) -> np.ndarray:
-        c = np.empty(self.n)
-        for mat, ix in self.groups:
-            c[ix] = eos.longitudinal_sound_speed(st.rho[ix], st.e[ix], mat)
-        return c
-
-    def plastic(self, st: State, p: np.ndarray, final: bool, dt: float = 0.0) -> None:
-        """Radial return of st.S onto the yield surface; when ``final`` also accumulate
-        plastic strain and damage (Ivanov) from the return, then the tensile damage of the
-        step (``Material.tensile_failure``, step ``dt``)."""
-        for mat, ix in self.groups:
-            if mat.strength in ("elastic", "hydro"):
-                continue
-            y = stren.yield_stress(p[ix], st.D[ix], mat)
-            s, deps = stren.radial_return(st.S[ix], y, mat.shear_modulus)
-            st.S[ix] = s
-            if final:
-                st.eps_p[ix] += deps
-                if mat.strength == "collins":
-                    st.D[ix] = dmg.damage_update(st.D[ix], deps, p[ix], mat)
-                    if mat.tensile_failure != "none":
-                        p_eos = eos.pressure(st.rho[ix], st.e[ix], mat)
-                        st.D[ix] = frac.tensile_damage(st.D[ix], p_eos, st.S[ix], dt, self.h[ix], self.eps_min[ix],
-                                                       self.v_grain[ix], self.n_tot, mat)
-                    # the damage of this step lowers the yield stress: bring S onto the new
-                    # surface (a softening stress drop; it adds no further plastic strain, so
-                    # D stays the integral of d eps_p / eps_f of the returns)
-                    y = stren.yield_stress(p[ix], st.D[ix], mat)
-                    st.S[ix] = stren.radial_return(st.S[ix], y, mat.shear_modulus)[0]
-
-    # ------------------------------------------------------------------ rates
-
-    def rates(self, st: State, t: float) -> Rates:
-        """All time derivatives at state ``st`` (pair arrays are component-major, (k, Npairs))."""
-        n, nb = self.n, self.nb
-        p = self.pressure(st)
-        c = self.sound_speed(st)
-        i, j, hij = nb.i, nb.j, nb.hij
-        npair = i.size
-        X = np.ascontiguousarray(st.x.T)
-        V = np.ascontiguousarray(st.v.T)
-        dx = np.take(X, i, axis=1) - np.take(X, j, axis=1)                                 # x_ij, (3, Np)
-        if self.dim < 3:
-            dx[self.dim:] = 0.0
-        for k in np.flatnonzero(self.periodic[:self.dim]):
-            L = self.length[k]
-            dx[k] -= L * np.round(dx[k] / L)
-        r2 = dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]
-        r = np.sqrt(r2)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            fr = np.where(r > 0, kern.dw_dr(r, hij, self.dim) / r, 0.0)
-        gw = fr * dx                                           # grad_i W_ij
-        vij = np.take(V, i, axis=1) - np.take(V, j, axis=1)
-        vgw = vij[0] * gw[0] + vij[1] * gw[1] + vij[2] * gw[2]
-        # Monaghan artificial viscosity
-        vdx = vij[0] * dx[0] + vij[1] * dx[1] + vij[2] * dx[2]
-        mu = np.where(vdx < 0.0, hij * vdx / (r2 + (self.o.av_eta * hij) ** 2), 0.0)
-        cb = 0.5 * (c[i] + c[j])
-        rb = 0.5 * (st.rho[i] + st.rho[j])
-        pi_ij = (-self.o.alpha * cb * mu + self.o.beta * mu * mu) / rb
-        # f = T_ij . gW_ij with T_ij = sigma_i/rho_i^2 + sigma_j/rho_j^2 - Pi_ij I
-        if self.has_strength:
-            r2i = 1.0 / st.rho**2
-            # symmetric sigma/rho^2 as 6 rows: xx, yy, zz, xy, xz, yz
-            A = np.stack([(st.S[:, 0, 0] - p) * r2i, (st.S[:, 1, 1] - p) * r2i, (st.S[:, 2, 2] - p) * r2i,
-                          st.S[:, 0, 1] * r2i, st.S[:, 0, 2] * r2i, st.S[:, 1, 2] * r2i])
-            T = np.take(A, i, axis=1) + np.take(A, j, axis=1)
-            T[:3] -= pi_ij
-            f = np.empty((3, npair))
-            f[0] = T[0] * gw[0] + T[3] * gw[1] + T[4] * gw[2]
-            f[1] = T[3] * gw[0] + T[1] * gw[1] + T[5] * gw[2]
-            f[2] = T[4] * gw[0] + T[5] * gw[1] + T[2] * gw[2]
-        else:
-            pr = p / st.rho**2
-            f = -(pr[i] + pr[j] + pi_ij) * gw
-        q = vij[0] * f[0] + vij[1] * f[1] + vij[2] * f[2]
-        mi, mj = self.m[i], self.m[j]
-        corr = self.has_strength and self.o.gradient_correction
-        ncol = (23 if corr else 14) if self.has_strength else 5
-        Pi = np.empty((ncol, npair))                           # rows summed onto i ...
-        Pj = np.empty((ncol, npair))                           # ... and onto j
-        Pi[0] = mj * vgw                                       # continuity
-        Pj[0] = mi * vgw
-        Pi[1:4] = mj * f                                       # momentum (grad_j W_ji = -gW_ij)
-        Pj[1:4] = -mi * f
-        Pi[4] = -0.5 * mj * q                                  # energy
-        Pj[4] = -0.5 * mi * q
-        if self.has_strength:  # velocity gradient: L_i^ab = -sum_j V_j v_ij^a gW_ij^b (same for j)
-            vol = self.m / st.rho
-            vi, vj = -vol[i], -vol[j]
-            for a in range(3):
-                for b in range(3):
-                    o = vij[a] * gw[b]
-                    Pi[5 + 3 * a + b] = vj * o
-                    Pj[5 + 3 * a + b] = vi * o
-            if corr:  # M_i^ab = -sum_j V_j x_ij^a gW_ij^b (same sign for j)
-                for a in range(3):
-                    for b in range(3):
-                        o = dx[a] * gw[b]
-                        Pi[14 + 3 * a + b] = vj * o
-                        Pj[14 + 3 * a + b] = vi * o
-        tot = np.asarray(nb.Si @ Pi.T + nb.Sj @ Pj.T) if npair else np.zeros((n, ncol))
-        drho = tot[:, 0].copy()
-        a = tot[:, 1:4].copy()
-        de = tot[:, 4].copy()
-        dS = np.zeros((n, 3, 3))
-        geo = np.zeros(n)
-        fallback = np.zeros(n, bool)
-        if self.has_strength:
-            L = tot[:, 5:14].reshape(n, 3, 3)
-            if corr:
-                L, fallback = grad.correct(L, tot[:, 14:23].reshape(n, 3, 3), active=~st.eroded, dim=self.dim)
-            s = self.strong
-            dS[s] = stren.jaumann_rate(st.S[s], L[s], self.G[s])
-            geo = dmg.equivalent_strain_rate(0.5 * (L + np.swapaxes(L, 1, 2)))
-        elif self.o.erosion:
-            # hydro: geometric strain from the volumetric rate only (tr L = -drho/rho)
-            geo = np.sqrt(2.0 / 3.0) * np.abs(drho / st.rho) / np.sqrt(3.0)
-        a_grav = pot = None
-        if self.gravity is not None:
-            a_grav, pot = self.gravity.evaluate(st.x, self.m, t)
-            a += a_grav
-        damp = held = None
-        if self.o.damping_time > 0:
-            damp = -st.v / self.o.damping_time
-            damp[self.fixed] = 0.0
-            if self.dim < 3:
-                damp[:, self.dim:] = 0.0
-            a += damp
-        if self.fixed.any():
-            held = a[self.fixed].copy()
-            a[self.fixed] = 0.0
-        if self.dim < 3:
-            a[:, self.dim:] = 0.0
-        self.n_fallback = int(fallback.sum())
-        return Rates(a, drho, de, dS, geo, p, c, a_grav, pot, damp, held)
 
     # ------------------------------------------------------------------ integration
 
@@ -506,48 +252,6 @@ class ReferenceRun:
         return Snapshot(step=step, time=t, position=st.x, velocity=st.v, density=st.rho, energy=st.e,
                         damage=st.D, pressure=self.pressure(st), plastic_strain=st.eps_p, eroded=st.eroded,
                         gravity_acceleration=rt.a_grav, deviatoric_stress=st.S)
-
-    # ------------------------------------------------------------------ checkpoints
-
-    def checkpoint(self, st: State, rt: Rates, step: int, t: float, k_out: int) -> None:
-        wd = Path(self.ctx.workdir)
-        wd.mkdir(parents=True, exist_ok=True)
-        path = wd / f"{CHECKPOINT_PREFIX}{step:010d}.npz"
-        tmp = path.with_suffix(".tmp")
-        arrays = {f"state_{k}": getattr(st, k) for k in State.KEYS}
-        arrays.update({f"rates_{k}": getattr(rt, k) for k in Rates.KEYS
-                       if getattr(rt, k) is not None})
-        arrays.update({f"series_{k}": np.array(v) for k, v in self.series.items()})
-        arrays.update(step=step, t=t, k_out=k_out, e_ext=self.e_ext, e0=self.e0, e_scale=self.e_scale,
-                      n=self.n, n_builds=self.nb.n_builds,  # counters continue on resume
-                      wall_s=self._wall_before + _time.perf_counter() - self._wall0)
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-        old = sorted(wd.glob(f"{CHECKPOINT_PREFIX}*.npz"))[:-2]  # keep the two newest
-        for f in old:
-            f.unlink(missing_ok=True)
-
-    def restore(self, snap: Snapshot):
-        path = Path(self.ctx.workdir) / f"{CHECKPOINT_PREFIX}{snap.step:010d}.npz"
-        if not path.exists():
-            raise SolverError(f"reference: cannot resume at step {snap.step}: no checkpoint {path} "
-                              "(deviatoric stress and strain history are not in the snapshot)", step=snap.step)
-        with np.load(path) as z:
-            if int(z["n"]) != self.n:
-                raise SolverError(f"reference: checkpoint {path} holds {int(z['n'])} particles, setup {self.n}")
-            st = State(*(z[f"state_{k}"].copy() for k in State.KEYS))
-            rt = Rates(**{k: (z[f"rates_{k}"].copy() if f"rates_{k}" in z else None) for k in Rates.KEYS})
-            self.series = {k: list(z[f"series_{k}"]) for k in SERIES}
-            self.e_ext, self.e0, self.e_scale = float(z["e_ext"]), float(z["e0"]), float(z["e_scale"])
-            step, t, k_out = int(z["step"]), float(z["t"]), int(z["k_out"])
-            self._builds_before = int(z["n_builds"]) if "n_builds" in z else None
-            self._wall_before = float(z["wall_s"]) if "wall_s" in z else 0.0
-        scale = float(np.abs(st.x).max()) + float(self.h.max())
-        if not np.allclose(st.x, snap.position, rtol=0, atol=1e-6 * scale) or not np.isclose(t, snap.time):
-            raise SolverError(f"reference: checkpoint {path} does not match the archive's snapshot at step "
-                              f"{snap.step}", step=snap.step)
-        return st, rt, step, t, k_out
 
     # ------------------------------------------------------------------ main loop
 

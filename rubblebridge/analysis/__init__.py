@@ -1,4 +1,4 @@
-"""Impact analysis over the data model (engine-agnostic), Q*_D campaigns and standard figures.
+"""Impact analysis over the data model (engine-agnostic) and its standard figures.
 
     from rubblebridge.analysis import analyse, AnalysisOptions
     res = analyse(initial_body, final_snapshot, AnalysisOptions(link_length_factor=1.0))
@@ -6,8 +6,9 @@
 
 Modules: ``fragments`` (connected components), ``distribution`` (N(>=m) slope),
 ``escape`` (bound/unbound, binding energy), ``displacement`` (bands, slices),
-``qstar`` (Q*_D interpolation), ``figures``, ``campaign``, ``cli``.
-Figures and campaigns import matplotlib lazily.
+``qstar`` (Q*_D interpolation), ``converge`` (the stop rule), ``bridges``, ``figures``
+(matplotlib, imported lazily). The analysis *stage* over a run archive and the Q*_D campaigns
+are :mod:`rubblebridge.pipeline` (``analyse``, ``campaign``).
 """
 
 from .core import AnalysisOptions, AnalysisResult, analyse, estimate_impact_point, specific_impact_energy
@@ -17,13 +18,5 @@ from .qstar import QSTAR_NOTE, QStar, q_star
 
 __all__ = ["AnalysisOptions", "AnalysisResult", "analyse", "estimate_impact_point", "specific_impact_energy",
            "binding_energy_J", "specific_binding_energy_J_per_kg", "specific_binding_energy_erg_per_g",
-           "FragmentTable", "find_fragments", "fragment_table", "QSTAR_NOTE", "QStar", "q_star",
-           "analyse_archive", "analyse_file"]
+           "FragmentTable", "find_fragments", "fragment_table", "QSTAR_NOTE", "QStar", "q_star"]
 
-
-def __getattr__(name: str):  # archive glue is imported lazily (h5py)
-    if name in ("analyse_archive", "analyse_file"):
-        from . import stage
-
-        return getattr(stage, name)
-    raise AttributeError(f"module 'rubblebridge.analysis' has no attribute {name!r}")

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..backends import G_SI
+from ..constants import G_SI
 from ..physics.gravity import HostDirectSum, exact_gravity
 
 log = logging.getLogger("rubblebridge.analysis.escape")

@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import G_SI
 from ..errors import InputError
 from ..model import ImpactSetup
 from .source import load_setup
@@ -79,7 +80,7 @@ def _f(x: float) -> str:
 
 def _cfg(setup: ImpactSetup, sml: float, maxnof: int) -> str:
     out = ["# miluphcuda material.cfg written by rubblebridge export miluphcuda (SI units).",
-           "global = {", "    c_gravity = 6.67408e-11;", "};", "materials = ("]
+           "global = {", f"    c_gravity = {_f(G_SI)};", "};", "materials = ("]
     for i, mt in enumerate(setup.materials):
         k0 = mt.rho0 * mt.C1 ** 2
         out += ["{" if i == 0 else ",{", f"    ID = {i};", f'    name = "{mt.name}";', f"    sml = {_f(sml)};",

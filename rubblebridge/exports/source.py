@@ -19,7 +19,7 @@ def load_setup(source: str | os.PathLike) -> ImpactSetup:
     if not p.exists():
         raise InputError(f"{source}: no such run file or run archive")
     if p.suffix.lower() == ".toml":
-        from ..run import Run
+        from ..pipeline.run import Run
 
         return Run.from_toml(p).build_impact_setup()
     from ..archive import Archive

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..constants import G_SI
 from ..backends import GravityBackend, GravityOptions, check_particles
 
 #: pairs evaluated at once (the work arrays hold 5 x CHUNK_PAIRS float64)
@@ -20,7 +21,7 @@ CHUNK_PAIRS = 100_000
 
 
 def direct_sum(positions: np.ndarray, masses: np.ndarray, softening: float = 0.0,
-               G: float = 6.674e-11) -> tuple[np.ndarray, np.ndarray]:
+               G: float = G_SI) -> tuple[np.ndarray, np.ndarray]:
     """(accelerations (N, 3) m s^-2, specific potentials (N,) J/kg) of every particle
     due to all others; positions (N, 3) m, masses (N,) kg, softening zeta m^2, G SI.
 

@@ -1,12 +1,76 @@
-"""``rubblebridge study FILE`` and ``rubblebridge report STUDY_DIR`` (wired by rubblebridge.cli)."""
+"""The pipeline's commands (wired by rubblebridge.cli): ``rubblebridge analyse RUN.h5``, ``campaign FILE``,
+``study FILE`` and ``report STUDY_DIR``."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 
 from ..errors import InputError
 from .executors import CLUSTERS, EXECUTORS
+
+log = logging.getLogger("rubblebridge.pipeline.cli")
+
+_ANALYSE_KEYS = ("m_lr_fraction", "m_lr_kg", "n_fragments", "fragment_slope", "fragment_slope_err",
+                 "unbound_mass_fraction", "bound_mass_fraction", "q_J_per_kg", "q_erg_per_g", "n_bands",
+                 "band_longest_m", "displacement_max_m", "notes", "figures_dir")
+
+
+def _set(text: str) -> tuple[str, object]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"--set {text!r}: must be KEY=VALUE (e.g. link_length_factor=1.5)")
+    k, v = text.split("=", 1)
+    try:
+        value = json.loads(v)
+    except json.JSONDecodeError:
+        value = v
+    return k.strip(), value
+
+
+def configure_analyse(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("archive", help="run archive (RUN.h5) with an impact stage")
+    parser.add_argument("--set", dest="overrides", action="append", type=_set, default=[], metavar="KEY=VALUE",
+                        help="override an [analysis] option, e.g. --set link_length_factor=1.5 "
+                             "--set gravity_backend='\"direct\"' (values are JSON, else strings)")
+    parser.add_argument("--no-figures", action="store_true", help="do not write the figures")
+    parser.add_argument("--json", action="store_true", help="print the analysis summary as JSON")
+
+
+def main_analyse(args: argparse.Namespace) -> int:
+    from .analyse import analyse_file
+
+    overrides = dict(args.overrides)
+    res = analyse_file(args.archive, overrides, figures=not args.no_figures)
+    s = res.summary
+    if args.json:
+        print(json.dumps({"archive": str(args.archive), "analysis": s}, indent=1, default=str))
+        return 0
+    print(f"analysis of {args.archive}:")
+    for k in _ANALYSE_KEYS:
+        if k in s:
+            v = s[k]
+            print(f"  {k} = {v:.6g}" if isinstance(v, float) else f"  {k} = {v}")
+    return 0
+
+
+def configure_campaign(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", help="campaign file: a run file with a [campaign] table (vary, values, processes)")
+    parser.add_argument("--processes", "-j", type=int, help="members run at once (overrides [campaign].processes)")
+    parser.add_argument("--output-dir", "-o", help="folder of the member archives (default runs/<name>)")
+    parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--progress", action="store_true", help="progress bars (serial campaigns only)")
+
+
+def main_campaign(args: argparse.Namespace) -> int:
+    from .campaign import Campaign, report, run_campaign
+
+    if args.processes is not None and args.processes < 1:
+        raise InputError(f"--processes = {args.processes}: must be >= 1")
+    cp = Campaign.load(args.file, output_dir=args.output_dir, processes=args.processes)
+    res = run_campaign(cp, progress=args.progress, figures=not args.no_figures)
+    print(report(res))
+    return 1 if res.failed else 0
 
 
 def configure_study(parser: argparse.ArgumentParser) -> None:

@@ -1,7 +1,8 @@
 """What a study will cost, from its run files alone (``rubblebridge study FILE --dry-run``).
 
-Per member: particles N = V_shape (1 - phi_b) / V_site + the projectile's V_p / V_site (V_site
-= dx^3 on the cubic lattice, dx^3 / sqrt 2 on hcp; phi_b = 0 for a solid monolith); steps
+Per member: particles N = V_shape (1 - phi_b) / V_site + the projectile's V_p / V_site (the
+filler's site volume and expected porosity, :func:`rubblebridge.runfile.particle_estimate`,
+the estimate ``validate`` checks against memory); steps
 = t_end / dt with dt = C_cfl h / (c_L + v_imp) (the solver's Courant rule, c_L the material's
 longitudinal wave speed; with ``stop_when_converged`` t_end is the cap, so this is an upper
 bound); core-hours = N steps k / 3600 with k the cost of one particle step measured for
@@ -12,7 +13,6 @@ The aggregation is counted in pebbles (REBOUND's cost grows with them), not in c
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from .. import runfile
@@ -50,14 +50,9 @@ def member_cost(study: Study, m, shapes: dict | None = None) -> MemberCost:
     if key not in shapes:
         shapes[key] = load_shape(cfg.options["shape"], cfg.base_dir)
     shape = shapes[key]
-    fill = cfg.tables.get("fill", {})
-    fo = cfg.options["fill"]
-    dx = float(fo.dx)
-    site = dx**3 / (math.sqrt(2.0) if getattr(fo, "lattice", "cubic") == "hcp" else 1.0)
-    solid = fill.get("body", "rubble") == "monolith-solid"
-    phi = 0.0 if solid else float(getattr(fo, "bulk_porosity", 0.0) or 0.0)
-    imp = cfg.options["impact"]
-    n = shape.volume * (1.0 - phi) / site + 4.0 / 3.0 * math.pi * imp.radius**3 / site
+    fo, imp = cfg.options["fill"], cfg.options["impact"]
+    est = runfile.particle_estimate(cfg.options, shape_volume=shape.volume)
+    n = sum(est) if est is not None else float("nan")
     so = cfg.options["solver"]
     c = cfg.material.longitudinal_wave_speed
     dt = float(so.cfl) * float(fo.h) / (c + float(imp.speed))

@@ -46,7 +46,8 @@ def member_lock(archive: Path) -> Iterator[None]:
 
 def run_spec(spec: dict) -> dict:
     """Run the member described by ``spec`` to the end; its stage summaries."""
-    from ..run import Run, mpi_comm
+    from ..mpi import mpi_comm
+    from .run import Run
 
     archive = Path(spec["archive"])
     archive.parent.mkdir(parents=True, exist_ok=True)

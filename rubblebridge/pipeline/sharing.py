@@ -5,7 +5,7 @@ Two members share a stage when their run files give it the same stage hash
 read), so a stage is shared exactly when its inputs are: the 18 aggregates of a pebble-set
 matrix are built once each, the impact points of a scatter share one body, and a material
 series (``material.Y_i0``) reruns the impact only, because the pebbles and the fill read the
-grain density and not the strength (``runfile_schema.STAGE_INPUTS``).
+grain density and not the strength (``rubblebridge.runfile.schema.STAGE_INPUTS``).
 
 Each group of members agreeing on a stage runs it once in
 ``<output_dir>/_shared/<stage>_<hash>.h5md`` (groups nest: a deeper group starts from a copy of
@@ -86,7 +86,7 @@ def seed_shared(study: Study, members: list[StudyMember], groups: list[SharedGro
     the deepest enclosing group already run), then copy the deepest group of every such member to
     its archive (atomically). Returns {member index: error} for the members of a group that failed
     (the others go on)."""
-    from ..run import Run
+    from .run import Run
 
     by_index = {m.index: m for m in members}
     fresh = {i for i, m in by_index.items() if not m.archive.exists()}

@@ -278,7 +278,7 @@ def _text(v: Any) -> str:
 
 
 def _check_key(key: Any, where: str) -> str:
-    from ..runfile_read import _DOTTED
+    from ..runfile.read import _DOTTED
 
     if not isinstance(key, str) or not _DOTTED.fullmatch(key) or key.split(".")[0] in ("study", "campaign"):
         raise InputError(f"{where}: key {show(key)} must be a dotted run-file key such as \"impact.speed\"")

@@ -56,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     engine = args.engine or reference_engine()
     records = run_suite(engine, args.problem, args.workdir)
-    from ..run import mpi_comm  # noqa: PLC0415
+    from ..mpi import mpi_comm  # noqa: PLC0415
 
     comm = mpi_comm()
     if comm is not None and comm.Get_rank() != 0:   # under mpirun every rank runs; rank 0 reports

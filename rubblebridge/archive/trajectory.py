@@ -20,11 +20,11 @@ from typing import Any, Mapping
 import h5py
 import numpy as np
 
-from .errors import ArchiveError
-from .h5util import (ROW_CRC, ROW_DATA_CRC, _check_group, _data_crc, _fsync_dir, _fsync_file, _plain,
-                     _read_checked, _seal_dataset, _seal_group)
-from .model import Body, Snapshot
-from .trajectory_read import (_SNAP_RE, _SNAPSHOT_FIELDS, _STATIC_FIELDS, POSITION_SCALE,  # noqa: F401 (re-exported)
+from ..errors import ArchiveError
+from .h5util import (ROW_CRC, ROW_DATA_CRC, check_group, data_crc, fsync_dir, fsync_file, plain,
+                     read_checked, seal_dataset, seal_group)
+from ..model import Body, Snapshot
+from .trajectory_read import (SNAP_RE, SNAPSHOT_FIELDS, STATIC_FIELDS, POSITION_SCALE,  # noqa: F401 (re-exported)
                               POSITION_UNIT, TRAJECTORY_STAGE, TrajectoryReader)
 
 
@@ -95,18 +95,18 @@ class TrajectoryMixin(TrajectoryReader):
                 b.attrs["edges_m"] = hi - lo
                 e.attrs["lo_m"] = lo
                 self._vds_group(e, "box_edges", (3,), POSITION_UNIT, pattern)
-                _seal_group(e)
-            _seal_group(b)
-            for name, unit in _STATIC_FIELDS.items():
+                seal_group(e)
+            seal_group(b)
+            for name, unit in STATIC_FIELDS.items():
                 d = p.create_dataset(name, data=getattr(body, name), fletcher32=True)
                 d.attrs["unit"] = unit
-                _seal_dataset(d)
+                seal_dataset(d)
             for name, (value, unit) in fields.items():
                 if name != "box_edges":
                     self._vds_group(p.create_group(name), name, value.shape, unit, pattern)
-            _seal_group(p)
+            seal_group(p)
             f["particles"].attrs["note"] = "H5MD particles group"
-            _seal_group(f["particles"])
+            seal_group(f["particles"])
         self._live = []
         self._write_live(first, carry)
 
@@ -116,13 +116,13 @@ class TrajectoryMixin(TrajectoryReader):
                                    ("value", np.float64, tuple(row_shape), source)):
             d = _create_vds(g, ds, shape, dt, pattern, src)
             d.attrs["unit"] = "s" if ds == "time" else unit if ds == "value" else "1"
-            _seal_dataset(d)
-        _seal_group(g)
+            seal_dataset(d)
+        seal_group(g)
 
     @staticmethod
     def _fields(snap: Snapshot, periodic: bool, edges: np.ndarray) -> dict[str, tuple[np.ndarray, str]]:
         fields = {"position": (snap.position * POSITION_SCALE, POSITION_UNIT), "velocity": (snap.velocity, "m s-1")}
-        for name, unit in _SNAPSHOT_FIELDS.items():
+        for name, unit in SNAPSHOT_FIELDS.items():
             v = getattr(snap, name)
             if v is not None:
                 fields[name] = (v.astype(np.float64) if v.dtype == np.bool_ else v, unit)
@@ -139,7 +139,7 @@ class TrajectoryMixin(TrajectoryReader):
             p = f.get("particles/trajectory")
             if p is None:
                 raise ArchiveError("append_snapshot before start_trajectory")
-            if _plain(p.attrs.get("layout", "")) != "live":
+            if plain(p.attrs.get("layout", "")) != "live":
                 raise ArchiveError(f"{self.path}: the trajectory is packed (its stage is complete); "
                                    "start a new one to append")
         self._write_live(snap, carry)
@@ -178,17 +178,17 @@ class TrajectoryMixin(TrajectoryReader):
             g.attrs["carry"] = json.dumps(dict(carry or {}), default=float)
             for name, data in (("step", np.array([snap.step], np.int64)), ("time", np.array([snap.time], float))):
                 ds = g.create_dataset(name, data=data)
-                _seal_dataset(ds, data)
+                seal_dataset(ds, data)
             for name, (value, unit) in fields.items():
                 arr = np.ascontiguousarray(value, dtype=np.float64)[None]
                 ds = g.create_dataset(name, data=arr, chunks=arr.shape, fletcher32=True)
                 ds.attrs["unit"] = unit
-                ds.attrs[ROW_DATA_CRC] = np.int64(_data_crc(arr))  # becomes the row's CRC when packed
-                _seal_dataset(ds, arr)
-            _seal_group(g)
-        _fsync_file(tmp)
+                ds.attrs[ROW_DATA_CRC] = np.int64(data_crc(arr))  # becomes the row's CRC when packed
+                seal_dataset(ds, arr)
+            seal_group(g)
+        fsync_file(tmp)
         os.replace(tmp, d / f"s{keep}.h5")
-        _fsync_dir(d)
+        fsync_dir(d)
         steps.append(int(snap.step))
 
     def truncate_trajectory(self, n: int) -> None:
@@ -196,13 +196,13 @@ class TrajectoryMixin(TrajectoryReader):
         leaves a prefix)."""
         with self.open() as f:
             p = f.get("particles/trajectory")
-            if p is None or _plain(p.attrs.get("layout", "")) != "live":
+            if p is None or plain(p.attrs.get("layout", "")) != "live":
                 raise ArchiveError(f"{self.path}: only a live trajectory can be truncated")
         steps = self._live_steps()
         for j in range(len(steps) - 1, max(n, 0) - 1, -1):
             (self.snapshot_dir / f"s{j}.h5").unlink(missing_ok=True)
         del steps[max(n, 0):]
-        _fsync_dir(self.snapshot_dir)
+        fsync_dir(self.snapshot_dir)
 
     def pack_trajectory(self) -> None:
         """Copy a live trajectory's snapshot files into ordinary datasets of the main file (one
@@ -213,7 +213,7 @@ class TrajectoryMixin(TrajectoryReader):
             packed = self._pack(f)
             # a run killed after committing the packed file but before removing the folder left it
             stale = "particles/trajectory" in f and \
-                _plain(f["particles/trajectory"].attrs.get("layout", "")) != "live"
+                plain(f["particles/trajectory"].attrs.get("layout", "")) != "live"
         if packed or (stale and self.snapshot_dir.exists()):
             self._remove_live()
 
@@ -221,7 +221,7 @@ class TrajectoryMixin(TrajectoryReader):
         if "particles/trajectory" not in f:
             return False
         p = f["particles/trajectory"]
-        if _plain(p.attrs.get("layout", "")) != "live":
+        if plain(p.attrs.get("layout", "")) != "live":
             return False
         n = self._count_live()
         d = self.snapshot_dir
@@ -230,7 +230,7 @@ class TrajectoryMixin(TrajectoryReader):
             groups["box_edges"] = p["box/edges"]
         for name, g in groups.items():
             row = g["value"].shape[1:]
-            units = {k: _plain(g[k].attrs.get("unit", "1")) for k in ("step", "time", "value")}
+            units = {k: plain(g[k].attrs.get("unit", "1")) for k in ("step", "time", "value")}
             for k in ("step", "time", "value"):
                 del g[k]
             g.create_dataset("step", shape=(n,), dtype=np.int64, maxshape=(None,))
@@ -244,7 +244,7 @@ class TrajectoryMixin(TrajectoryReader):
         for k in range(n):
             snap_file = d / f"s{k}.h5"
             with h5py.File(snap_file, "r") as s:
-                _check_group(s, str(snap_file))
+                check_group(s, str(snap_file))
                 steps[k], times[k] = int(s.attrs["step"]), float(s.attrs["time"])
                 for name, g in groups.items():
                     dst = g["value"]
@@ -257,24 +257,24 @@ class TrajectoryMixin(TrajectoryReader):
                         crcs[name][k] = int(src.attrs[ROW_DATA_CRC])
                         continue
                     if src is not None:
-                        v = _read_checked(src, str(snap_file))[0]
+                        v = read_checked(src, str(snap_file))[0]
                     else:  # a field the first snapshot had and this one lacks
                         v = np.full(dst.shape[1:], np.nan)
                     dst[k] = v
-                    crcs[name][k] = _data_crc(np.asarray(v, np.float64))
+                    crcs[name][k] = data_crc(np.asarray(v, np.float64))
         for name, g in groups.items():
             g["step"][...] = steps
             g["time"][...] = times
-            _seal_dataset(g["step"], steps)
-            _seal_dataset(g["time"], times)
+            seal_dataset(g["step"], steps)
+            seal_dataset(g["time"], times)
             g["value"].attrs[ROW_CRC] = crcs[name]
-            _seal_dataset(g["value"])  # rows carry their own CRCs
-            _seal_group(g)
+            seal_dataset(g["value"])  # rows carry their own CRCs
+            seal_group(g)
         p.attrs["layout"] = "packed"
         del p.attrs["snapshot_dir"]
         if "box/edges" in p:
-            _seal_group(p["box"])
-        _seal_group(p)
+            seal_group(p["box"])
+        seal_group(p)
         return True
 
     def write_timeseries(self, series: Mapping[str, np.ndarray]) -> None:
@@ -290,7 +290,7 @@ class TrajectoryMixin(TrajectoryReader):
             if g is not None and bool(g.attrs.get("complete", False)) and self._pack(f):
                 packed = True
                 self._commit_trajectory(f, g)
-                _seal_group(g)
+                seal_group(g)
             if "observables" in f:
                 del f["observables"]
             o = f.create_group("observables")
@@ -299,9 +299,9 @@ class TrajectoryMixin(TrajectoryReader):
                     continue
                 g = o.create_group(name)
                 for ds, data in (("step", np.arange(len(t))), ("time", t), ("value", np.asarray(v))):
-                    _seal_dataset(g.create_dataset(ds, data=data), data)
-                _seal_group(g)
-            _seal_group(o)
+                    seal_dataset(g.create_dataset(ds, data=data), data)
+                seal_group(g)
+            seal_group(o)
         if packed:
             self._remove_live()
 

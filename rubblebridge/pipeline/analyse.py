@@ -11,10 +11,10 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ..archive import Archive
-from ..backends import G_SI
+from ..constants import G_SI
 from ..errors import ArchiveError, InputError
 from ..model import ImpactSetup
-from .core import AnalysisOptions, AnalysisResult, analyse
+from ..analysis.core import AnalysisOptions, AnalysisResult, analyse
 
 log = logging.getLogger("rubblebridge.analysis.stage")
 
@@ -40,7 +40,7 @@ def analyse_archive(archive: Archive | str | Path, setup: ImpactSetup | None = N
     result = analyse(setup.body, final, opts, impact_point=setup.impact_point, q_J_per_kg=setup.q_J_per_kg, G=G)
     summary = dict(result.summary)
     if figures and opts.figures:
-        from .figures import figures_dir, write_figures
+        from ..analysis.figures import figures_dir, write_figures
 
         out = figures_dir(a.path)
         try:
@@ -101,3 +101,11 @@ def analyse_file(path: str | Path, overrides: Mapping[str, Any] | None = None, *
     summary = {**result.summary, "wall_time_s": time.perf_counter() - t0}
     a.write_stage("analysis", result, summary, config_hash)
     return dataclasses.replace(result, summary=summary)
+
+
+def analysis_stage(svc, resume: bool):
+    """The ``analysis`` stage: the last snapshot against the impact set-up (a
+    :class:`~rubblebridge.pipeline.services.StageServices` ``svc``)."""
+    setup = svc.upstream("impact")
+    result = analyse_archive(svc.archive, setup, svc.options("analysis"), figures=svc.figures_on)
+    return result, dict(result.summary)

@@ -9,8 +9,8 @@ import importlib
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from .errors import InputError
-from .options import Options, opt
+from ..errors import InputError
+from ..options import Options, opt
 
 #: stage tables whose options live in a module of the host
 SECTION_OPTIONS: dict[str, tuple[str, str]] = {
@@ -35,8 +35,8 @@ BACKEND_SECTIONS: dict[str, str] = {
 def default_backend(section: str) -> str:
     """The backend of a table without ``backend =``: the available backend of its role with
     the highest ``default_priority`` (:meth:`rubblebridge.plugins.Registry.default`)."""
-    from .errors import BackendNotFound
-    from .plugins import get_registry  # noqa: PLC0415
+    from ..errors import BackendNotFound
+    from ..plugins import get_registry  # noqa: PLC0415
 
     role = BACKEND_SECTIONS[section]
     reg = get_registry()

@@ -15,12 +15,11 @@ import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Iterator, Mapping
 
-from .errors import InputError, show
-from .runfile_schema import BACKEND_SECTIONS
+from ..errors import InputError, show
+from .schema import BACKEND_SECTIONS
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .model import Material
-    from .runfile import RunConfig
+    from ..model import Material
 
 #: memory estimates (bytes per item) for the size checks: SPH particle (engine + archive
 #: copies), pebble (aggregator), sample point of the excision estimator
@@ -51,7 +50,7 @@ def _check_count(key: str, count: float, what: str, per_item: int) -> None:
 
 def _site_volume(fill: Any) -> float | None:
     """m^3 per particle site of the ``[fill]`` options (None without them)."""
-    from .backends import FillerOptions
+    from ..backends import FillerOptions
 
     return float(fill.site_volume()) if isinstance(fill, FillerOptions) else None
 
@@ -91,7 +90,7 @@ def _check_sizes(options: Mapping[str, Any], material: Material, shape_volume: f
     """Plausibility of sizes and counts: particles from volume / dx^3 within memory,
     pebble and sample counts, a projectile of at least one lattice spacing, the material's
     sound speed below c. ``shape_volume``: the volume of a mesh shape once read (m^3)."""
-    from .options import C_LIGHT
+    from ..options import C_LIGHT
 
     c = material.longitudinal_wave_speed
     if not (math.isfinite(c) and c < C_LIGHT):
@@ -159,14 +158,14 @@ def _check_mesh_path(shape: Any, base_dir: Path) -> None:
 def check(cfg: RunConfig) -> tuple[str, ...]:
     """What a run would refuse before computing anything, beyond :func:`parse`: the shape
     (the mesh file is read, edits applied) with its particle count, the archive path and the
-    analysis gravity backend (the ``[campaign]`` table: :func:`rubblebridge.analysis.campaign.check_campaign`).
+    analysis gravity backend (the ``[campaign]`` table: :func:`rubblebridge.pipeline.study.check_study`).
     Returns cfg.stages."""
     opts = cfg.options
     check_archive_path(opts["output"].path or cfg.archive_path(), "output.path" if opts["output"].path else "name")
     if "analysis" in opts:
         name = opts["analysis"].gravity_backend
         if name not in ("none", "default"):  # default: the role's default, else the host's exact sum
-            from .plugins import get_registry
+            from ..plugins import get_registry
 
             reg = get_registry()
             avail = [i.name for i in reg.infos("gravity") if i.available]
@@ -209,7 +208,7 @@ def _check_disk(cfg: RunConfig, shape_volume: float | None) -> None:
 
 def _check_backends(cfg: RunConfig) -> None:
     """Each backend of a stage that can run accepts its options (its constructor's own checks)."""
-    from .plugins import get_registry
+    from ..plugins import get_registry
 
     stage_of = {"aggregate": "aggregate", "fill": "fill", "solver": "impact", "gravity": "impact"}
     for section, role in BACKEND_SECTIONS.items():
@@ -241,7 +240,7 @@ def check_archive_path(path: str | Path, key: str = "output.path") -> None:
         if parent is not None and not parent.is_dir():
             raise InputError(f"{key} = {shown}: {show(str(parent))} is a file, not a folder")
         if out.exists():   # what `run` would refuse when it opens the archive
-            from .h5util import has_hdf5_signature
+            from ..archive.h5util import has_hdf5_signature
 
             if not has_hdf5_signature(out):
                 raise InputError(f"{key} = {shown}: an existing file that is not a run archive (HDF5); "
@@ -267,7 +266,7 @@ def _quiet(*names: str) -> Iterator[None]:
 
 def _load_shape(opts: Any, base_dir: Path):
     """The shape of a run (mesh read, edits applied); any failure is an InputError naming shape.path."""
-    from .shapes import load_shape
+    from ..shapes import load_shape
 
     try:
         with _quiet("rubblebridge.edits", "rubblebridge.shapes", "trimesh"):

@@ -1,5 +1,5 @@
-"""The impact stage of a run (:class:`rubblebridge.run.Run`): build the impact set-up, run
-the solver with the archive as its snapshot sink, resume an interrupted stage from the last
+"""The impact stage: run the solver on the impact set-up with the archive as its snapshot
+sink, resume an interrupted stage from the last
 archived snapshot (one snapshot back when the solver holds no checkpoint of it), and stop early
 on the host's convergence check (``solver.stop_when_converged``). SI units.
 """
@@ -10,26 +10,27 @@ import logging
 import time
 from typing import TYPE_CHECKING, Any
 
-from .errors import ArchiveError, SolverError
-from .model import ImpactSetup, Snapshot
-from .mpi import mpi_comm
+from ..errors import ArchiveError, SolverError
+from ..model import ImpactSetup, Snapshot
+from ..mpi import mpi_comm
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .analysis.converge import ConvergenceMonitor
-    from .backends import SolverOptions
-    from .run import Run
+    from ..analysis.converge import ConvergenceMonitor
+    from ..backends import SolverOptions
+    from .services import StageServices
 
 log = logging.getLogger("rubblebridge.run")
 
 
-def run_impact_stage(run: "Run", resume: bool, rank: int = 0) -> tuple[ImpactSetup, dict[str, Any]]:
-    """The impact stage of ``run``: (setup, summary). All ranks build the setup and run the
-    solver; only rank 0 writes the archive."""
-    from .projectile import impact_summary
+def impact_stage(svc: "StageServices", setup: ImpactSetup, resume: bool, rank: int = 0
+                 ) -> tuple[ImpactSetup, dict[str, Any]]:
+    """The impact stage: (setup, summary). All ranks run the solver on ``setup``; only rank 0
+    writes the archive."""
+    from ..projectile import impact_summary
 
-    setup = run._impact_setup()
-    solver = run._backend("solver")
-    gravity = run._backend("gravity")
+    solver = svc.backend("solver")
+    gravity = svc.backend("gravity")
+    archive = svc.archive
     st: dict[str, Any] = {"started": False, "emitted": 0, "wall_before": 0.0, "t_part": 0.0}
     monitor = convergence_monitor(setup, solver.options)
 
@@ -40,38 +41,38 @@ def run_impact_stage(run: "Run", resume: bool, rank: int = 0) -> tuple[ImpactSet
         # stored with the snapshot, so that a resumed stage counts the time of the killed part
         carry = {"wall_time_s": st["wall_before"] + time.perf_counter() - st["t_part"]}
         if not st["started"]:
-            run.archive.start_trajectory(setup.body, snap, box=setup.box, periodic=setup.periodic,
+            archive.start_trajectory(setup.body, snap, box=setup.box, periodic=setup.periodic,
                                          carry=carry)
             st["started"] = True
         else:
-            run.archive.append_snapshot(snap, carry=carry)
+            archive.append_snapshot(snap, carry=carry)
 
     for attempt in (0, 1):
         last: Snapshot | None = None
         carried: dict[str, Any] = {}
-        if resume and run.archive.n_snapshots() > 0:
+        if resume and archive.n_snapshots() > 0:
             try:
-                last = run.archive.snapshot(-1)
-                carried = run.archive.snapshot_carry(-1)
+                last = archive.snapshot(-1)
+                carried = archive.snapshot_carry(-1)
             except ArchiveError as e:  # a damaged last snapshot: start the stage over
                 log.warning("impact: cannot resume (%s); starting the impact stage over", e)
                 last, resume = None, False
         if last is not None:
             log.info("impact: resuming from snapshot at t = %.4g s (step %d)", last.time, last.step)
-            run._wall_before["impact"] = float(carried.get("wall_time_s", 0.0))
+            svc.wall_before["impact"] = float(carried.get("wall_time_s", 0.0))
         elif rank == 0:
-            run.archive.write_stage("impact", setup, impact_summary(setup), run.config.stage_hash("impact"),
+            archive.write_stage("impact", setup, impact_summary(setup), svc.config.stage_hash("impact"),
                                     complete=False)
-        st.update(started=last is not None, emitted=0, wall_before=run._wall_before.get("impact", 0.0),
+        st.update(started=last is not None, emitted=0, wall_before=svc.wall_before.get("impact", 0.0),
                   t_part=time.perf_counter())
         should_stop = None
         if monitor is not None:
             if last is not None and rank == 0:   # the history of the interrupted part (solvers
                 monitor.reset()                   # ask after each snapshot but the initial one)
-                for k in range(1, run.archive.n_snapshots()):
-                    monitor(run.archive.snapshot(k))
+                for k in range(1, archive.n_snapshots()):
+                    monitor(archive.snapshot(k))
             should_stop = monitor if rank == 0 else (lambda snap: None)
-        ctx = run._ctx("impact", resume and last is not None, snapshot_sink=sink, last_snapshot=last,
+        ctx = svc.context("impact", resume and last is not None, snapshot_sink=sink, last_snapshot=last,
                        should_stop=should_stop)
         try:
             result = solver.run(setup, gravity, ctx)
@@ -83,12 +84,12 @@ def run_impact_stage(run: "Run", resume: bool, rank: int = 0) -> tuple[ImpactSet
                 raise
             log.warning("impact: the solver cannot resume from the last snapshot (%s); dropping it and "
                         "resuming from the one before", e)
-            run.archive.truncate_trajectory(run.archive.n_snapshots() - 1)
+            archive.truncate_trajectory(archive.n_snapshots() - 1)
     if rank == 0:
-        run.archive.write_timeseries(result.timeseries)
+        archive.write_timeseries(result.timeseries)
     summary = {**impact_summary(setup), **result.summary, "n_steps": result.n_steps,
-               "t_end_s": result.final.time, "solver": run.config.backends["solver"],
-               "gravity": run.config.backends["gravity"] or "none", "n_particles": setup.body.n}
+               "t_end_s": result.final.time, "solver": svc.config.backends["solver"],
+               "gravity": svc.config.backends["gravity"] or "none", "n_particles": setup.body.n}
     summary.setdefault("stop_reason", "t_end")
     if monitor is not None and rank == 0:
         summary.update(monitor.summary())
@@ -101,8 +102,8 @@ def convergence_monitor(setup: ImpactSetup, options: SolverOptions) -> "Converge
     [analysis] table)."""
     if not options.stop_when_converged:
         return None
-    from .analysis.converge import ConvergenceMonitor
-    from .analysis.fragments import DEFAULT_LINK_FACTOR
+    from ..analysis.converge import ConvergenceMonitor
+    from ..analysis.fragments import DEFAULT_LINK_FACTOR
 
     return ConvergenceMonitor.for_setup(
         setup, options.converge_window, options.converge_tol, DEFAULT_LINK_FACTOR,

@@ -17,9 +17,9 @@ Layout::
         summary               attrs: flat numbers with units in the key names
         output                the stage's frozen dataclass, serialised generically
 
-Code: this module (files, transactions, stages, verification), :mod:`rubblebridge.trajectory`
-(writing the H5MD trajectory and observables), :mod:`rubblebridge.trajectory_read` (reading and
-checking them), :mod:`rubblebridge.h5util` (checksums, dataclass I/O).
+Code: this module (files, transactions, stages, verification), :mod:`rubblebridge.archive.trajectory`
+(writing the H5MD trajectory and observables), :mod:`rubblebridge.archive.trajectory_read` (reading and
+checking them), :mod:`rubblebridge.archive.h5util` (checksums, dataclass I/O).
 
 ``MDAnalysis.Universe(path)`` opens the file (the H5MD group is named
 ``trajectory`` as MDAnalysis expects). MDAnalysis knows no metre length unit, so
@@ -72,10 +72,10 @@ from typing import Any, Iterator, Mapping
 import h5py
 import numpy as np
 
-from .errors import ArchiveError, InputError
-from .h5util import (_check_group, _fsync_dir, _fsync_file, _is_scalar, _jsonable, _one_line, _plain, _seal_group,
+from ..errors import ArchiveError, InputError
+from .h5util import (check_group, fsync_dir, fsync_file, is_scalar, jsonable, one_line, plain, seal_group,
                      has_hdf5_signature, read_object, write_object)
-from .runfile import STAGES  # the pipeline's stages, in order
+from ..runfile.schema import STAGES  # the pipeline's stages, in order
 from .trajectory import POSITION_SCALE, POSITION_UNIT, TRAJECTORY_STAGE, TrajectoryMixin  # noqa: F401 (re-exported)
 
 log = logging.getLogger("rubblebridge.archive")
@@ -119,11 +119,11 @@ class Archive(TrajectoryMixin):
                 raise NotAnArchive(f"{self.path}: not a readable HDF5 archive: not an HDF5 file at all (a run "
                                    "archive is written by 'rubblebridge run')") from None
             raise ArchiveError(f"{self.path}: not a readable HDF5 archive, damaged or truncated "
-                               f"({_one_line(e)})") from None
+                               f"({one_line(e)})") from None
         try:
             yield f
         except (OSError, KeyError) as e:
-            raise ArchiveError(f"{self.path}: damaged archive ({type(e).__name__}: {_one_line(e)})") from None
+            raise ArchiveError(f"{self.path}: damaged archive ({type(e).__name__}: {one_line(e)})") from None
         finally:
             f.close()
 
@@ -150,11 +150,11 @@ class Archive(TrajectoryMixin):
                     self._init_file(f)
                 yield f
                 self._record_structure(f)
-                _seal_group(f, members=False)
+                seal_group(f, members=False)
                 f.flush()
-            _fsync_file(tmp)
+            fsync_file(tmp)
             os.replace(tmp, self.path)
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
             ok = True
         finally:
             if not ok and tmp.exists():
@@ -171,7 +171,7 @@ class Archive(TrajectoryMixin):
         recorded = f.attrs.get(STRUCTURE)
         if recorded is None:  # an archive of an older rubblebridge: nothing recorded
             return
-        want = json.loads(_plain(recorded))
+        want = json.loads(plain(recorded))
         st = f.get("stages")
         have = [s for s in STAGES if st is not None and s in st]
         if have != want:
@@ -191,7 +191,7 @@ class Archive(TrajectoryMixin):
                 return
             except ArchiveError as e:
                 log.warning("%s", e)
-            want = json.loads(_plain(f.attrs[STRUCTURE]))
+            want = json.loads(plain(f.attrs[STRUCTURE]))
             extra = [s for s in STAGES if "stages" in f and s in f["stages"] and s not in want]
         if extra:
             with self.transaction() as f:
@@ -200,7 +200,7 @@ class Archive(TrajectoryMixin):
 
     @staticmethod
     def _init_file(f: h5py.File) -> None:
-        from .version import __version__
+        from ..version import __version__
 
         f.attrs["format"] = FORMAT
         f.attrs["rubblebridge_version"] = __version__
@@ -216,12 +216,12 @@ class Archive(TrajectoryMixin):
     def write_provenance(self, **attrs: Any) -> None:
         with self.transaction() as f:
             for k, v in attrs.items():
-                f.attrs[k] = v if _is_scalar(v) else json.dumps(v)
+                f.attrs[k] = v if is_scalar(v) else json.dumps(v)
 
     def provenance(self) -> dict[str, Any]:
         with self.open() as f:
-            _check_group(f, self._where(), members=False)
-            return {k: _plain(v) for k, v in f.attrs.items() if not k.startswith("__")}
+            check_group(f, self._where(), members=False)
+            return {k: plain(v) for k, v in f.attrs.items() if not k.startswith("__")}
 
     # -- stages ----------------------------------------------------------------
     def write_stage(self, stage: str, output: Any, summary: Mapping[str, Any], config_hash: str,
@@ -252,13 +252,13 @@ class Archive(TrajectoryMixin):
         for k, v in summary.items():
             if v is None:
                 continue
-            s.attrs[k] = v if _is_scalar(v) else np.asarray(v)
-        _seal_group(s)
+            s.attrs[k] = v if is_scalar(v) else np.asarray(v)
+        seal_group(s)
         if output is not None:
             write_object(g.create_group("output"), output)
         for k, v in (extra or {}).items():
             write_object(g.create_group(k), v)
-        _seal_group(g)
+        seal_group(g)
 
     def invalidate_from(self, stage: str) -> None:
         """Delete the outputs of ``stage`` and every later stage."""
@@ -283,7 +283,7 @@ class Archive(TrajectoryMixin):
             g = f.get(f"stages/{stage}")
             if g is None:
                 return False, None
-            h = _plain(g.attrs.get("config_hash"))
+            h = plain(g.attrs.get("config_hash"))
             complete = bool(g.attrs.get("complete", False))
         if check and complete and self.stage_problem(stage) is not None:
             return False, h
@@ -308,10 +308,10 @@ class Archive(TrajectoryMixin):
             if g is None:
                 return
             w = self._where()
-            _check_group(g, w)
+            check_group(g, w)
             complete = bool(g.attrs.get("complete", False))
             if "summary" in g:
-                _check_group(g["summary"], w)
+                check_group(g["summary"], w)
             if complete and "output" not in g:
                 raise ArchiveError(f"{w}: stage {stage!r} is marked complete but {g.name}/output is missing")
             if "output" in g:
@@ -334,7 +334,7 @@ class Archive(TrajectoryMixin):
             g = f.get(f"stages/{stage}")
             if g is None or what not in g:
                 raise ArchiveError(f"{self.path}: stage {stage!r} has no {what} (run that stage first)")
-            _check_group(g, self._where())
+            check_group(g, self._where())
             return read_object(g[what], self._where())
 
     def summaries(self) -> dict[str, dict[str, Any]]:
@@ -344,7 +344,7 @@ class Archive(TrajectoryMixin):
         if not self.exists:
             return out
         with self.open() as f:
-            _check_group(f, self._where(), members=False)
+            check_group(f, self._where(), members=False)
             st = f.get("stages")
             if st is None:
                 return out
@@ -357,9 +357,9 @@ class Archive(TrajectoryMixin):
                 g = st[s]
                 if not isinstance(g, h5py.Group) or "summary" not in g:
                     raise ArchiveError(f"{self.path}: /stages/{s}/summary is missing")
-                _check_group(g, self._where())
-                _check_group(g["summary"], self._where())
-                out[s] = {k: _jsonable(v) for k, v in g["summary"].attrs.items() if not k.startswith("__")}
+                check_group(g, self._where())
+                check_group(g["summary"], self._where())
+                out[s] = {k: jsonable(v) for k, v in g["summary"].attrs.items() if not k.startswith("__")}
                 out[s]["complete"] = bool(g.attrs.get("complete", False))
         return out
 
@@ -368,7 +368,7 @@ class Archive(TrajectoryMixin):
         problem. Returns what was checked (one line per item)."""
         checked = []
         with self.open() as f:
-            _check_group(f, self._where(), members=False)
+            check_group(f, self._where(), members=False)
             checked.append("provenance")
             self._check_structure(f)
             checked.append("stage list")

@@ -1,6 +1,6 @@
 """Generate the run-file reference from the options dataclasses (single source of truth).
 
-``python -m rubblebridge.docs`` prints Markdown; ``--update docs/runfile.md`` rewrites
+``python -m rubblebridge.runfile.docs`` prints Markdown; ``--update docs/runfile.md`` rewrites
 the block between the ``<!-- runfile-reference -->`` markers.
 """
 
@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import runfile
+from .. import runfile
 
 BEGIN, END = "<!-- runfile-reference:begin -->", "<!-- runfile-reference:end -->"
 
@@ -26,8 +26,8 @@ def _table(cls) -> list[str]:
 
 
 def reference() -> str:
-    from .model import MATERIALS
-    from .plugins import get_registry
+    from ..model import MATERIALS
+    from ..plugins import get_registry
 
     out = ["Top level: `seed` (integer >= 0, default 0), `name` (default: the file's stem), `description`.", ""]
     for section in runfile.SECTION_OPTIONS:
@@ -66,7 +66,7 @@ def reference() -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m rubblebridge.docs")
+    ap = argparse.ArgumentParser(prog="python -m rubblebridge.runfile.docs")
     ap.add_argument("--update", metavar="FILE", help="rewrite the reference block in this file")
     args = ap.parse_args(argv)
     text = reference()

@@ -23,8 +23,8 @@ Numbers are checked for their type, range and physical plausibility (speeds belo
 particle counts within the machine's memory) before anything runs; :func:`check` adds what
 needs a file: it loads the shape, checks the archive path and the analysis gravity backend.
 
-The jobs live in :mod:`.runfile_schema` (tables, stages, default backends), :mod:`.runfile_read`
-(TOML reading, overrides) and :mod:`.runfile_checks` (pre-run checks); this module parses a
+The jobs live in :mod:`.schema` (tables, stages, default backends), :mod:`.read`
+(TOML reading, overrides) and :mod:`.checks` (pre-run checks); this module parses a
 run file into a :class:`RunConfig` and re-exports their public names.
 """
 
@@ -38,15 +38,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from .errors import InputError, show
-from .model import Material
-from .options import INT_MAX
-from .runfile_checks import (BYTES_PER_PARTICLE, BYTES_PER_PEBBLE, BYTES_PER_SAMPLE,  # noqa: F401 (re-exported)
+from ..errors import InputError, show
+from ..model import Material
+from ..options import INT_MAX
+from .checks import (BYTES_PER_PARTICLE, BYTES_PER_PEBBLE, BYTES_PER_SAMPLE,  # noqa: F401 (re-exported)
                              BYTES_PER_SNAPSHOT_PARTICLE, MAX_PARTICLES, _check_mesh_path, _check_sizes,
                              _physical_memory, check, check_archive_path, particle_estimate)
-from .runfile_read import (MAX_DEPTH, MAX_FILE_BYTES, MAX_STRING, _key_at, _key_text,  # noqa: F401
+from .read import (MAX_DEPTH, MAX_FILE_BYTES, MAX_STRING, _key_at, _key_text,  # noqa: F401
                            apply_overrides, check_values, parse_override, read_toml)
-from .runfile_schema import (ALL_SECTIONS, BACKEND_SECTIONS, OPTIONAL_STAGE_SECTIONS,  # noqa: F401
+from .schema import (ALL_SECTIONS, BACKEND_SECTIONS, OPTIONAL_STAGE_SECTIONS,  # noqa: F401
                              OTHER_SECTIONS, SECTION_OPTIONS, STAGE_INPUTS, STAGE_TABLES, STAGES, TOP_LEVEL_KEYS,
                              OutputOptions, _load_options_class, _runnable, default_backend)
 
@@ -135,7 +135,7 @@ def parse(data: Mapping[str, Any], *, base_dir: str | Path = ".", text: str = ""
     options: dict[str, Any] = {"output": OutputOptions.from_mapping(tables.get("output"), where="output")}
     backends: dict[str, str | None] = {}
     absent: dict[str, str] = {}   # table left out whose defaults do not make a valid table -> why
-    from .plugins import get_registry
+    from ..plugins import get_registry
 
     _check_edits(tables.get("shape", {}).get("edits"))
     wanted = set(sections) if sections is not None else None

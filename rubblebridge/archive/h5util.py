@@ -14,7 +14,7 @@ from typing import Any, Mapping
 import h5py
 import numpy as np
 
-from .errors import ArchiveError
+from ..errors import ArchiveError
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
@@ -63,75 +63,75 @@ def _attrs_crc(obj: h5py.HLObject, crc: int = 0) -> int:
     return crc
 
 
-def _data_crc(value: np.ndarray) -> int:
+def data_crc(value: np.ndarray) -> int:
     a = np.ascontiguousarray(value)
     return zlib.crc32(memoryview(a).cast("B")) if a.size else zlib.crc32(repr(a.shape).encode())
 
 
-def _seal_group(g: h5py.Group, members: bool = True) -> None:
+def seal_group(g: h5py.Group, members: bool = True) -> None:
     """Record the children's names and a CRC of the attributes (call after the last change)."""
     if members:
         g.attrs[MEMBERS] = json.dumps(sorted(g.keys()))
     g.attrs[CRC] = np.int64(_attrs_crc(g))
 
 
-def _seal_dataset(d: h5py.Dataset, data: np.ndarray | None = None) -> None:
+def seal_dataset(d: h5py.Dataset, data: np.ndarray | None = None) -> None:
     """CRC of ``data`` (what was written; read back when None) and the attributes."""
     if d.is_virtual or ROW_CRC in d.attrs:  # virtual: checked in the source files; rows: per row
         d.attrs[CRC] = np.int64(_attrs_crc(d))
         return
     if data is None:
         data = d[()]
-    d.attrs[CRC] = np.int64(_attrs_crc(d, _data_crc(np.asarray(data, dtype=d.dtype))))
+    d.attrs[CRC] = np.int64(_attrs_crc(d, data_crc(np.asarray(data, dtype=d.dtype))))
 
 
 def _stored_crc(obj: h5py.HLObject, where: str) -> int:
     c = obj.attrs.get(CRC)
     if c is None:
-        if _plain(obj.file.attrs.get("format", "")) == "rubblebridge-archive-1":
+        if plain(obj.file.attrs.get("format", "")) == "rubblebridge-archive-1":
             raise ArchiveError(f"{where}: written by an older rubblebridge (archive format 1, no checksums); "
                                "recompute it with 'rubblebridge run'")
         raise ArchiveError(f"{where}: {obj.name} carries no checksum (damaged or not written by rubblebridge)")
     return int(np.asarray(c).ravel()[0]) if np.ndim(c) else int(c)
 
 
-def _check_group(g: h5py.Group, where: str, members: bool = True) -> None:
+def check_group(g: h5py.Group, where: str, members: bool = True) -> None:
     if _stored_crc(g, where) != _attrs_crc(g):
         raise ArchiveError(f"{where}: {g.name}: attribute checksum mismatch (corrupted attributes)")
     if members and MEMBERS in g.attrs:
-        missing = [m for m in json.loads(_plain(g.attrs[MEMBERS])) if m not in g]
+        missing = [m for m in json.loads(plain(g.attrs[MEMBERS])) if m not in g]
         if missing:
             raise ArchiveError(f"{where}: {g.name.rstrip('/')}/{missing[0]} is missing")
 
 
-def _read_checked(d: h5py.Dataset, where: str, sel: Any = ()) -> np.ndarray:
+def read_checked(d: h5py.Dataset, where: str, sel: Any = ()) -> np.ndarray:
     """Read a whole sealed dataset and verify its checksum (and Fletcher32)."""
     try:
         data = d[sel]
     except OSError as e:
-        raise ArchiveError(f"{where}: {d.name}: unreadable ({_one_line(e)})") from None
+        raise ArchiveError(f"{where}: {d.name}: unreadable ({one_line(e)})") from None
     if ROW_CRC in d.attrs:
         if _stored_crc(d, where) != _attrs_crc(d):
             raise ArchiveError(f"{where}: {d.name}: attribute checksum mismatch (corrupted attributes)")
         rows = np.asarray(d.attrs[ROW_CRC])
-        if sel == () and (len(rows) != len(data) or any(int(c) != _data_crc(np.asarray(r, np.float64))
+        if sel == () and (len(rows) != len(data) or any(int(c) != data_crc(np.asarray(r, np.float64))
                                                          for c, r in zip(rows, data))):
             raise ArchiveError(f"{where}: {d.name}: data checksum mismatch (corrupted or changed outside "
                                "rubblebridge)")
         return data
-    if not d.is_virtual and _stored_crc(d, where) != _attrs_crc(d, _data_crc(np.asarray(data, dtype=d.dtype))):
+    if not d.is_virtual and _stored_crc(d, where) != _attrs_crc(d, data_crc(np.asarray(data, dtype=d.dtype))):
         raise ArchiveError(f"{where}: {d.name}: data checksum mismatch (corrupted or changed outside rubblebridge)")
     return data
 
 
-def _one_line(e: BaseException) -> str:
+def one_line(e: BaseException) -> str:
     return " ".join(str(e).split())[:300]
 
 
 # --------------------------------------------------------------------------- generic dataclass I/O
 
 
-def _is_scalar(v: Any) -> bool:
+def is_scalar(v: Any) -> bool:
     return isinstance(v, (bool, int, float, str, np.bool_, np.integer, np.floating))
 
 
@@ -156,10 +156,10 @@ def write_object(group: h5py.Group, obj: Any) -> None:
         elif isinstance(v, np.ndarray):
             checked = v.ndim >= 1 and v.size > 0 and v.dtype.kind in "biuf"
             d = group.create_dataset(key, data=v, fletcher32=checked or None)
-            _seal_dataset(d)
-        elif _is_scalar(v):
+            seal_dataset(d)
+        elif is_scalar(v):
             group.attrs[key] = v
-        elif isinstance(v, (tuple, list)) and all(_is_scalar(e) for e in v) and v and \
+        elif isinstance(v, (tuple, list)) and all(is_scalar(e) for e in v) and v and \
                 len({type(e) for e in v}) == 1 and not isinstance(v[0], str):
             group.attrs[key] = np.asarray(v)
             group.attrs[f"__seq__{key}"] = "tuple" if isinstance(v, tuple) else "list"
@@ -167,10 +167,10 @@ def write_object(group: h5py.Group, obj: Any) -> None:
             write_object(group.create_group(key), v)
     if nones:
         group.attrs["__none__"] = json.dumps(nones)
-    _seal_group(group)
+    seal_group(group)
 
 
-def _plain(v: Any) -> Any:
+def plain(v: Any) -> Any:
     if isinstance(v, np.generic):
         return v.item()
     if isinstance(v, bytes):
@@ -180,22 +180,22 @@ def _plain(v: Any) -> Any:
 
 def read_object(group: h5py.Group, where: str = "archive") -> Any:
     """Inverse of :func:`write_object`; verifies every checksum on the way."""
-    _check_group(group, where)
-    kind = _plain(group.attrs.get("__type__", "dict"))
+    check_group(group, where)
+    kind = plain(group.attrs.get("__type__", "dict"))
     items: dict[str, Any] = {}
     for key, v in group.attrs.items():
         if key.startswith("__"):
             continue
         seq = group.attrs.get(f"__seq__{key}")
         if seq is not None:
-            vals = [_plain(e) for e in np.asarray(v)]
-            items[key] = tuple(vals) if _plain(seq) == "tuple" else vals
+            vals = [plain(e) for e in np.asarray(v)]
+            items[key] = tuple(vals) if plain(seq) == "tuple" else vals
         else:
-            items[key] = _plain(v)
-    for key in json.loads(_plain(group.attrs.get("__none__", "[]"))):
+            items[key] = plain(v)
+    for key in json.loads(plain(group.attrs.get("__none__", "[]"))):
         items[key] = None
     for key, v in group.items():
-        items[key] = read_object(v, where) if isinstance(v, h5py.Group) else _read_checked(v, where)
+        items[key] = read_object(v, where) if isinstance(v, h5py.Group) else read_checked(v, where)
     if kind == "dict":
         return items
     if kind in ("tuple", "list"):
@@ -215,13 +215,13 @@ def read_object(group: h5py.Group, where: str = "archive") -> Any:
     try:
         return cls(**{k: v for k, v in items.items() if k in names})
     except (TypeError, ValueError) as e:
-        raise ArchiveError(f"{where}: {group.name}: cannot rebuild {qual}: {_one_line(e)}") from None
+        raise ArchiveError(f"{where}: {group.name}: cannot rebuild {qual}: {one_line(e)}") from None
 
 
 # --------------------------------------------------------------------------- helpers
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
@@ -234,13 +234,13 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _fsync_file(path: Path) -> None:
+def fsync_file(path: Path) -> None:
     with open(path, "rb+") as fh:
         os.fsync(fh.fileno())
 
 
-def _jsonable(v: Any) -> Any:
-    v = _plain(v)
+def jsonable(v: Any) -> Any:
+    v = plain(v)
     if isinstance(v, np.ndarray):
         return v.tolist()
     if isinstance(v, float) and not np.isfinite(v):

@@ -15,19 +15,19 @@ from typing import Any, Iterator
 import h5py
 import numpy as np
 
-from .errors import ArchiveError, InputError
-from .h5util import ROW_CRC, _check_group, _data_crc, _one_line, _plain, _read_checked
-from .model import Snapshot
+from ..errors import ArchiveError, InputError
+from .h5util import ROW_CRC, check_group, data_crc, one_line, plain, read_checked
+from ..model import Snapshot
 
 POSITION_UNIT, POSITION_SCALE = "nm", 1e9  # stored = metres * POSITION_SCALE
 TRAJECTORY_STAGE = "impact"  #: the stage whose output includes /particles and /observables
-_SNAP_RE = re.compile(r"^s(\d+)\.h5$")
+SNAP_RE = re.compile(r"^s(\d+)\.h5$")
 
-_SNAPSHOT_FIELDS = {  # name -> unit (SI), stored as H5MD time series
+SNAPSHOT_FIELDS = {  # name -> unit (SI), stored as H5MD time series
     "density": "kg m-3", "energy": "J kg-1", "damage": "1", "pressure": "Pa",
     "plastic_strain": "1", "eroded": "1", "gravity_acceleration": "m s-2",
 }
-_STATIC_FIELDS = {"mass": "kg", "h": "m", "body_id": "1", "pebble_id": "1", "material_id": "1", "flags": "1"}
+STATIC_FIELDS = {"mass": "kg", "h": "m", "body_id": "1", "pebble_id": "1", "material_id": "1", "flags": "1"}
 
 
 class TrajectoryReader:
@@ -46,7 +46,7 @@ class TrajectoryReader:
             names = os.listdir(self.snapshot_dir)
         except OSError:
             return 0
-        have = {int(m.group(1)) for m in map(_SNAP_RE.match, names) if m}
+        have = {int(m.group(1)) for m in map(SNAP_RE.match, names) if m}
         n = 0
         while n in have:
             n += 1
@@ -64,21 +64,21 @@ class TrajectoryReader:
             if n != expect[1]:
                 raise ArchiveError(f"{w}: /particles/trajectory holds {n} snapshots, the {expect[0]} stage "
                                    f"committed {expect[1]}")
-        _check_group(f["particles"], w)
-        _check_group(p, w)
-        for name in _STATIC_FIELDS:
-            _read_checked(p[name], w)
+        check_group(f["particles"], w)
+        check_group(p, w)
+        for name in STATIC_FIELDS:
+            read_checked(p[name], w)
         groups = [p[k] for k in p if isinstance(p[k], h5py.Group)]
         for g in groups:
-            _check_group(g, w)
+            check_group(g, w)
             for k in g:
                 if isinstance(g[k], h5py.Dataset) and k in ("step", "time"):
                     if g[k].is_virtual:
-                        _check_group(g[k], w, members=False)
+                        check_group(g[k], w, members=False)
                     else:
-                        _read_checked(g[k], w)
+                        read_checked(g[k], w)
         n = self._length(f)
-        if _plain(p.attrs.get("layout")) == "packed":
+        if plain(p.attrs.get("layout")) == "packed":
             for g in [g for g in groups if "value" in g]:
                 rows = np.asarray(g["value"].attrs.get(ROW_CRC, []))
                 if len(rows) != g["value"].shape[0] or g["value"].shape[0] != n or g["step"].shape[0] != n:
@@ -91,7 +91,7 @@ class TrajectoryReader:
 
     def _length(self, f: h5py.File) -> int:
         p = f["particles/trajectory"]
-        if _plain(p.attrs.get("layout")) == "live":
+        if plain(p.attrs.get("layout")) == "live":
             return self._count_live()
         return int(p["position/step"].shape[0])
 
@@ -101,11 +101,11 @@ class TrajectoryReader:
         if o is None:
             return out
         w = self._where()
-        _check_group(o, w)
+        check_group(o, w)
         for name in o:
-            _check_group(o[name], w)
-            out.setdefault("time_s", _read_checked(o[name]["time"], w))
-            out[name] = _read_checked(o[name]["value"], w)
+            check_group(o[name], w)
+            out.setdefault("time_s", read_checked(o[name]["time"], w))
+            out[name] = read_checked(o[name]["value"], w)
         return out
 
     def timeseries(self) -> dict[str, np.ndarray]:
@@ -125,7 +125,7 @@ class TrajectoryReader:
             p = f.get("particles/trajectory")
             if p is None:
                 raise ArchiveError(f"{self.path}: no trajectory (run the impact stage)")
-            return {k: _read_checked(p[k], self._where()) for k in _STATIC_FIELDS}
+            return {k: read_checked(p[k], self._where()) for k in STATIC_FIELDS}
 
     def snapshot(self, index: int = -1) -> Snapshot:
         """One snapshot (SI, checksums verified), index as in a Python list. When the impact
@@ -137,7 +137,7 @@ class TrajectoryReader:
             n = self._length(f)
             g = f.get(f"stages/{TRAJECTORY_STAGE}")
             if g is not None and "trajectory_snapshots" in g.attrs:
-                _check_group(g, self._where())
+                check_group(g, self._where())
                 if int(g.attrs["trajectory_snapshots"]) != n:
                     raise ArchiveError(f"{self.path}: /particles/trajectory holds {n} snapshots, the "
                                        f"{TRAJECTORY_STAGE} stage committed {int(g.attrs['trajectory_snapshots'])}")
@@ -148,17 +148,17 @@ class TrajectoryReader:
 
     def _snapshot_in(self, f: h5py.File, i: int) -> Snapshot:
         p = f["particles/trajectory"]
-        if _plain(p.attrs.get("layout")) == "live":
+        if plain(p.attrs.get("layout")) == "live":
             path = self.snapshot_dir / f"s{i}.h5"
             try:
                 with h5py.File(path, "r") as s:
-                    _check_group(s, str(path))
-                    rows = {name: _read_checked(s[name], str(path))[0] for name in s
+                    check_group(s, str(path))
+                    rows = {name: read_checked(s[name], str(path))[0] for name in s
                             if name not in ("step", "time")}
-                    step = int(_read_checked(s["step"], str(path))[0])
-                    t = float(_read_checked(s["time"], str(path))[0])
+                    step = int(read_checked(s["step"], str(path))[0])
+                    t = float(read_checked(s["time"], str(path))[0])
             except OSError as e:
-                raise ArchiveError(f"{path}: snapshot {i} unreadable ({_one_line(e)})") from None
+                raise ArchiveError(f"{path}: snapshot {i} unreadable ({one_line(e)})") from None
         else:
             w = self._where()
             rows = {}
@@ -170,16 +170,16 @@ class TrajectoryReader:
                 try:
                     v = d[i]
                 except OSError as e:
-                    raise ArchiveError(f"{w}: {d.name} row {i}: unreadable ({_one_line(e)})") from None
+                    raise ArchiveError(f"{w}: {d.name} row {i}: unreadable ({one_line(e)})") from None
                 crc = np.asarray(d.attrs.get(ROW_CRC, []))
-                if i >= len(crc) or int(crc[i]) != _data_crc(np.asarray(v, np.float64)):
+                if i >= len(crc) or int(crc[i]) != data_crc(np.asarray(v, np.float64)):
                     raise ArchiveError(f"{w}: {d.name} row {i} (snapshot {i}): data checksum mismatch "
                                        "(corrupted or changed outside rubblebridge)")
                 rows[name] = v
             step, t = int(p["position/step"][i]), float(p["position/time"][i])
         kw: dict[str, Any] = {"step": step, "time": t, "position": rows["position"] / POSITION_SCALE,
                               "velocity": rows["velocity"]}
-        for name in _SNAPSHOT_FIELDS:
+        for name in SNAPSHOT_FIELDS:
             if name in rows and not np.all(np.isnan(rows[name])):
                 kw[name] = rows[name].astype(bool) if name == "eroded" else rows[name]
         for name in ("density", "energy", "damage"):
@@ -193,7 +193,7 @@ class TrajectoryReader:
         """The ``carry`` stored with a live snapshot ({} for a packed trajectory or none stored)."""
         with self.open() as f:
             p = f.get("particles/trajectory")
-            if p is None or _plain(p.attrs.get("layout")) != "live":
+            if p is None or plain(p.attrs.get("layout")) != "live":
                 return {}
             n = self._count_live()
         i = index if index >= 0 else n + index
@@ -202,10 +202,10 @@ class TrajectoryReader:
         path = self.snapshot_dir / f"s{i}.h5"
         try:
             with h5py.File(path, "r") as s:
-                _check_group(s, str(path))
-                return json.loads(_plain(s.attrs.get("carry", "{}")))
+                check_group(s, str(path))
+                return json.loads(plain(s.attrs.get("carry", "{}")))
         except (OSError, ValueError) as e:
-            raise ArchiveError(f"{path}: snapshot {i} unreadable ({_one_line(e)})") from None
+            raise ArchiveError(f"{path}: snapshot {i} unreadable ({one_line(e)})") from None
 
     def snapshots(self) -> Iterator[Snapshot]:
         for i in range(self.n_snapshots()):

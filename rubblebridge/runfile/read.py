@@ -12,8 +12,8 @@ import tomllib
 from pathlib import Path
 from typing import Any, Mapping
 
-from .errors import InputError, show
-from .options import INT_MAX
+from ..errors import InputError, show
+from ..options import INT_MAX
 
 #: deepest nesting of tables and lists a run file may use
 MAX_DEPTH = 16

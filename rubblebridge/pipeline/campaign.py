@@ -39,7 +39,7 @@ from typing import Any, Mapping
 
 from ..errors import InputError, RubbleBridgeError
 from ..options import Options, opt
-from .qstar import QStar, q_star
+from ..analysis.qstar import QStar, q_star
 
 log = logging.getLogger("rubblebridge.analysis.campaign")
 
@@ -238,7 +238,7 @@ def _seed_shared_stages(cp: Campaign, todo: list[Member], progress: bool) -> Non
         return
     shared = cp.output_dir / "_shared.h5md"
     log.info("campaign %s: running the shared stages (up to %s) once in %s", cp.name, upto, shared)
-    from ..run import Run
+    from .run import Run
 
     Run.from_dict(cp.member_data(fresh[0]), base_dir=cp.base_dir, output=shared, name=f"{cp.name}_shared",
                   progress=progress).execute(until=upto)
@@ -273,7 +273,7 @@ def _init_worker(threads: int) -> None:
 
 def run_member(data: dict, base_dir: str, archive: str, name: str, progress: bool) -> dict:
     """Run one member to the end (module-level so worker processes can import it)."""
-    from ..run import Run
+    from .run import Run
 
     Path(archive).parent.mkdir(parents=True, exist_ok=True)
     run = Run.from_dict(data, base_dir=base_dir, output=archive, name=name, progress=progress)
@@ -352,7 +352,7 @@ def run_campaign(cp: Campaign, *, progress: bool = False, figures: bool = True) 
     qs_s = q_star([r.q_J_per_kg for r in results], m_sph, cp.options.level) if cp.reaccumulates() else None
     paths: list[Path] = []
     if figures:
-        from .figures import plot_mlr_vs_q
+        from ..analysis.figures import plot_mlr_vs_q
 
         ok = [r for r in results if not r.error and math.isfinite(r.q_J_per_kg) and math.isfinite(r.m_lr_fraction)]
         try:
