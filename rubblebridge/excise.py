@@ -31,7 +31,7 @@ centre lies inside the shape. All SI.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -257,6 +257,108 @@ def contact_discs(position: np.ndarray, radius: np.ndarray, gap: float):
 # --------------------------------------------------------------------------- excision
 
 
+@dataclass(frozen=True)
+class _Pebbles:
+    """The aggregate's pebbles in the shape frame after placing the forced pebble (last, when given)."""
+
+    position: np.ndarray
+    radius: np.ndarray
+    ids: np.ndarray
+    forced: np.ndarray
+    n_removed: int = 0
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _place_forced(fp: ForcedPebbleOptions, body: Shape, pos: np.ndarray, rad0: np.ndarray) -> _Pebbles:
+    """Put the forced pebble under its surface point, removing the pebbles it overlaps."""
+    u = fp.unit_direction()
+    sp = body.surface_point(u)
+    inward = -body.surface_normal(sp) if fp.along == "normal" else -u
+    c = sp + (fp.depth + fp.radius) * inward
+    if not body.contains(c[None])[0]:
+        raise InputError(f"excise.forced_pebble: the centre {np.round(c, 3).tolist()} m of the "
+                         f"{fp.radius:g} m pebble lies outside the shape; use a smaller radius or depth")
+    hit = np.sqrt(((pos - c) ** 2).sum(1)) < rad0 + fp.radius
+    n_removed = int(hit.sum())
+    ids = np.append(np.arange(len(rad0), dtype=np.int64)[~hit], len(rad0))
+    info = {"forced_pebble_x_m": float(c[0]), "forced_pebble_y_m": float(c[1]),
+            "forced_pebble_z_m": float(c[2]), "forced_pebble_radius_m": float(fp.radius),
+            "n_removed_by_forced": n_removed}
+    log.info("forced pebble R = %.4g m at %s m; removed %d overlapping pebbles", fp.radius,
+             np.round(c, 2).tolist(), n_removed)
+    return _Pebbles(np.vstack([pos[~hit], c]), np.append(rad0[~hit], fp.radius), ids,
+                    np.append(np.zeros(len(ids) - 1, bool), True), n_removed, info)
+
+
+def _candidates(body: Shape, peb: _Pebbles, smax: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pebbles that can touch the shape at the largest scale: (indices, signed distance (all pebbles) m)."""
+    pos, rad0, forced = peb.position, peb.radius, peb.forced
+    reach = np.where(forced, rad0, rad0 * smax)
+    near = np.sqrt((pos**2).sum(1)) <= body.bounding_radius() + reach
+    cand = np.flatnonzero(near)
+    sd = np.full(len(rad0), np.inf)
+    sd[cand] = body.signed_distance(pos[cand], cap=reach[cand])
+    return cand[sd[cand] < reach[cand]], sd
+
+
+def _coverage(body: Shape, peb: _Pebbles, cand: np.ndarray, smax: float, spacing: float,
+              rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The void-fraction estimator's sample points (M,3) m (cell ``spacing`` m) and their coverage ratio rho (M,)."""
+    pos, rad0, forced = peb.position, peb.radius, peb.forced
+    sample = JitteredSample.inside(body, spacing, rng)
+    pts = sample.points
+    free = cand[~forced[cand]]
+    rho = sample.coverage_ratio(pos[free], rad0[free], smax)
+    if forced.any():
+        k = np.flatnonzero(forced)[0]
+        inf_forced = np.sqrt(((pts - pos[k]) ** 2).sum(1)) <= rad0[k]
+        rho[inf_forced] = 0.0   # the forced pebble is not scaled
+    return pts, rho
+
+
+def _scale_for_target(rho: np.ndarray, target: float, smax: float, void_clean: float) -> float:
+    """The radius scale s in [1, smax] with void fraction mean(rho > s) = target."""
+    m_pts = len(rho)
+    s = 1.0
+    void_max_s = float(np.mean(rho > smax))
+    if void_clean < target - 0.005:
+        raise InputError(
+            f"excise.target_void_fraction = {target}: the clean packing's void fraction is already "
+            f"{void_clean:.4f} (below the target; radii would have to shrink). Achievable with "
+            f"1 <= s <= {smax:g}: {void_max_s:.4f} to {void_clean:.4f}")
+    if void_max_s > target:
+        raise InputError(
+            f"excise.target_void_fraction = {target}: needs a radius scale above "
+            f"max_radius_scale = {smax:g}; achievable with 1 <= s <= {smax:g}: "
+            f"{void_max_s:.4f} to {void_clean:.4f}")
+    if void_clean > target:
+        # void(s) = mean(rho > s) is a step function; solve it exactly (the limit of a bisection)
+        rs = np.sort(rho)
+        kk = int(round(target * m_pts))           # points left uncovered
+        lo_s, hi_s = rs[m_pts - kk - 1], rs[m_pts - kk] if kk > 0 else rs[m_pts - 1]
+        s = float(max(1.0, 0.5 * (lo_s + hi_s) if np.isfinite(hi_s) else lo_s))
+    log.info("target void fraction %.4f: radius scale s = %.6f (clean packing %.4f)", target, s, void_clean)
+    return s
+
+
+def _classify(body: Shape, peb: _Pebbles, cand: np.ndarray, sd: np.ndarray, s: float, n_sample_grazing: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Inside / grazing with the scaled radii: (kept indices, radii, status, inside volume m^3)."""
+    rad = np.where(peb.forced, peb.radius, peb.radius * s)
+    status_all = np.zeros(len(rad), np.int8)
+    in_c = cand[sd[cand] <= -rad[cand]]
+    gr_c = cand[np.abs(sd[cand]) < rad[cand]]
+    status_all[in_c] = INSIDE
+    status_all[gr_c] = GRAZING
+    keep = np.flatnonzero(status_all > 0)
+    k_rad, k_stat = rad[keep], status_all[keep]
+    v_in = (4.0 / 3.0) * np.pi * k_rad**3
+    gz = k_stat == GRAZING
+    if gz.any():
+        v_in[gz] = sphere_inside_volume(body, peb.position[keep][gz], k_rad[gz], n_sample_grazing)
+    return keep, k_rad, k_stat, v_in
+
+
 def excise(aggregate, shape: Shape, opts: ExciseOptions | None = None, h: float | None = None,
            rng: np.random.Generator | None = None) -> Excised:
     """Cut ``shape`` out of ``aggregate`` (see the module doc). ``h`` (m): smoothing length,
@@ -276,7 +378,6 @@ def excise(aggregate, shape: Shape, opts: ExciseOptions | None = None, h: float 
     com = (mass[:, None] * pos_a).sum(0) / mass.sum()
     origin = com if isinstance(opts.centre, str) else np.asarray(opts.centre, float)
     body = shape.centred()
-    pos = pos_a - origin
     n_agg = len(rad0)
 
     # --- the shape must lie inside the aggregate
@@ -290,93 +391,28 @@ def excise(aggregate, shape: Shape, opts: ExciseOptions | None = None, h: float 
             f"aggregate, a smaller shape or excise.inside_tolerance")
 
     # --- forced pebble
-    forced = np.zeros(n_agg, bool)
-    ids = np.arange(n_agg, dtype=np.int64)
-    n_removed = 0
-    fp_info: dict[str, Any] = {}
+    peb = _Pebbles(pos_a - origin, rad0, np.arange(n_agg, dtype=np.int64), np.zeros(n_agg, bool))
     if opts.forced_pebble is not None:
-        fp = opts.forced_pebble
-        u = fp.unit_direction()
-        sp = body.surface_point(u)
-        inward = -body.surface_normal(sp) if fp.along == "normal" else -u
-        c = sp + (fp.depth + fp.radius) * inward
-        if not body.contains(c[None])[0]:
-            raise InputError(f"excise.forced_pebble: the centre {np.round(c, 3).tolist()} m of the "
-                             f"{fp.radius:g} m pebble lies outside the shape; use a smaller radius or depth")
-        hit = np.sqrt(((pos - c) ** 2).sum(1)) < rad0 + fp.radius
-        n_removed = int(hit.sum())
-        pos = np.vstack([pos[~hit], c])
-        rad0 = np.append(rad0[~hit], fp.radius)
-        ids = np.append(ids[~hit], n_agg)
-        forced = np.append(np.zeros(len(ids) - 1, bool), True)
-        fp_info = {"forced_pebble_x_m": float(c[0]), "forced_pebble_y_m": float(c[1]),
-                   "forced_pebble_z_m": float(c[2]), "forced_pebble_radius_m": float(fp.radius),
-                   "n_removed_by_forced": n_removed}
-        log.info("forced pebble R = %.4g m at %s m; removed %d overlapping pebbles", fp.radius,
-                 np.round(c, 2).tolist(), n_removed)
+        peb = _place_forced(opts.forced_pebble, body, peb.position, rad0)
 
-    # --- candidates: pebbles that can touch the shape at the largest scale
+    # --- candidates: pebbles that can touch the shape at the largest scale; void-fraction estimator sample
     smax = opts.max_radius_scale if opts.target_void_fraction is not None else (opts.radius_scale or 1.0)
-    reach = np.where(forced, rad0, rad0 * smax)
-    near = np.sqrt((pos**2).sum(1)) <= body.bounding_radius() + reach
-    cand = np.flatnonzero(near)
-    sd = np.full(len(rad0), np.inf)
-    sd[cand] = body.signed_distance(pos[cand], cap=reach[cand])
-    cand = cand[sd[cand] < reach[cand]]
-
-    # --- void-fraction estimator sample
+    cand, sd = _candidates(body, peb, smax)
     vol = body.volume
-    dx_e = (vol / opts.n_estimate) ** (1.0 / 3.0)
-    sample = JitteredSample.inside(body, dx_e, rng)
-    pts = sample.points
+    pts, rho = _coverage(body, peb, cand, smax, (vol / opts.n_estimate) ** (1.0 / 3.0), rng)
     m_pts = len(pts)
-    free = cand[~forced[cand]]
-    rho = sample.coverage_ratio(pos[free], rad0[free], smax)
-    if forced.any():
-        k = np.flatnonzero(forced)[0]
-        inf_forced = np.sqrt(((pts - pos[k]) ** 2).sum(1)) <= rad0[k]
-        rho[inf_forced] = 0.0   # the forced pebble is not scaled
     void_clean = float(np.mean(rho > 1.0))
-
     s = float(opts.radius_scale or 1.0)
-    target = opts.target_void_fraction
-    if target is not None:
-        void_max_s = float(np.mean(rho > smax))
-        if void_clean < target - 0.005:
-            raise InputError(
-                f"excise.target_void_fraction = {target}: the clean packing's void fraction is already "
-                f"{void_clean:.4f} (below the target; radii would have to shrink). Achievable with "
-                f"1 <= s <= {smax:g}: {void_max_s:.4f} to {void_clean:.4f}")
-        if void_max_s > target:
-            raise InputError(
-                f"excise.target_void_fraction = {target}: needs a radius scale above "
-                f"max_radius_scale = {smax:g}; achievable with 1 <= s <= {smax:g}: "
-                f"{void_max_s:.4f} to {void_clean:.4f}")
-        if void_clean > target:
-            # void(s) = mean(rho > s) is a step function; solve it exactly (the limit of a bisection)
-            rs = np.sort(rho)
-            kk = int(round(target * m_pts))           # points left uncovered
-            lo_s, hi_s = rs[m_pts - kk - 1], rs[m_pts - kk] if kk > 0 else rs[m_pts - 1]
-            s = float(max(1.0, 0.5 * (lo_s + hi_s) if np.isfinite(hi_s) else lo_s))
-        log.info("target void fraction %.4f: radius scale s = %.6f (clean packing %.4f)", target, s, void_clean)
+    if opts.target_void_fraction is not None:
+        s = _scale_for_target(rho, opts.target_void_fraction, smax, void_clean)
     void = float(np.mean(rho > s))
     outer = ~body.contains(pts / 0.9)          # outer shell: x / 0.9 outside the shape (~27 % of V)
     void_outer = float(np.mean(rho[outer] > s)) if outer.any() else float("nan")
     void_core = float(np.mean(rho[~outer] > s)) if (~outer).any() else float("nan")
 
     # --- classification with the scaled radii
-    rad = np.where(forced, rad0, rad0 * s)
-    status_all = np.zeros(len(rad), np.int8)
-    in_c = cand[sd[cand] <= -rad[cand]]
-    gr_c = cand[np.abs(sd[cand]) < rad[cand]]
-    status_all[in_c] = INSIDE
-    status_all[gr_c] = GRAZING
-    keep = np.flatnonzero(status_all > 0)
-    k_pos, k_rad, k_stat = pos[keep], rad[keep], status_all[keep]
-    v_in = (4.0 / 3.0) * np.pi * k_rad**3
-    gz = k_stat == GRAZING
-    if gz.any():
-        v_in[gz] = sphere_inside_volume(body, k_pos[gz], k_rad[gz], opts.n_sample_grazing)
+    keep, k_rad, k_stat, v_in = _classify(body, peb, cand, sd, s, opts.n_sample_grazing)
+    k_pos = peb.position[keep]
     r_eq = np.cbrt(3.0 * v_in / (4.0 * np.pi))
 
     # --- contacts and overlaps among the body's pebbles
@@ -384,37 +420,28 @@ def excise(aggregate, shape: Shape, opts: ExciseOptions | None = None, h: float 
     in_disc = body.contains(dcen) if len(dcen) else np.zeros(0, bool)
     lens = lens_volume(dist, k_rad[pairs[:, 0]], k_rad[pairs[:, 1]]) if len(pairs) else np.zeros(0)
 
-    n_in, n_gr = int((k_stat == INSIDE).sum()), int(gz.sum())
+    n_in, n_gr = int((k_stat == INSIDE).sum()), int((k_stat == GRAZING).sum())
     summary = {
-        "volume_m3": float(vol),
-        "equivalent_radius_m": float(body.equivalent_radius),
-        "void_fraction": void,
-        "void_fraction_clean": void_clean,
+        "volume_m3": float(vol), "equivalent_radius_m": float(body.equivalent_radius),
+        "void_fraction": void, "void_fraction_clean": void_clean,
         "void_fraction_stderr": float(np.sqrt(max(void * (1 - void), 1e-12) / max(m_pts, 1))),
-        "void_fraction_sum": float(1.0 - v_in.sum() / vol),
-        "n_estimate_points": int(m_pts),
-        "void_fraction_outer_shell": void_outer,
-        "void_fraction_core": void_core,
-        "contact_area_m2": float(area[in_disc].sum()),
-        "n_contacts": int(in_disc.sum()),
-        "contact_gap_m": float(gap),
-        "n_inside": n_in,
-        "n_grazing": n_gr,
-        "n_outside": int(n_agg - n_removed - (n_in + n_gr - int(forced[keep].sum()))),
-        "radius_scale": float(s),
-        "overlap_volume_m3": float(lens.sum()),
+        "void_fraction_sum": float(1.0 - v_in.sum() / vol), "n_estimate_points": int(m_pts),
+        "void_fraction_outer_shell": void_outer, "void_fraction_core": void_core,
+        "contact_area_m2": float(area[in_disc].sum()), "n_contacts": int(in_disc.sum()),
+        "contact_gap_m": float(gap), "n_inside": n_in, "n_grazing": n_gr,
+        "n_outside": int(n_agg - peb.n_removed - (n_in + n_gr - int(peb.forced[keep].sum()))),
+        "radius_scale": float(s), "overlap_volume_m3": float(lens.sum()),
         "overlap_volume_excess_m3": float(v_in.sum() - (1.0 - void) * vol),
         "max_overlap_rel": float(np.max((k_rad[pairs[:, 0]] + k_rad[pairs[:, 1]] - dist)
                                         / np.minimum(k_rad[pairs[:, 0]], k_rad[pairs[:, 1]]), initial=0.0)),
-        "aggregate_radius_m": r_agg,
-        "shape_bounding_radius_m": r_shape,
+        "aggregate_radius_m": r_agg, "shape_bounding_radius_m": r_shape,
         "pebble_volume_inside_m3": float(v_in.sum()),
-        **fp_info,
+        **peb.info,
         **{f"shape_{k}": v for k, v in body.info.items() if isinstance(v, (int, float))},
     }
     log.info("excised %s: V = %.4g m^3, %d inside, %d grazing, void fraction %.4f, contact area %.4g m^2 "
              "(%d contacts)", body.name or body.kind, vol, n_in, n_gr, void, summary["contact_area_m2"],
              summary["n_contacts"])
     return Excised(shape=body, position=k_pos, radius=k_rad, status=k_stat, inside_volume=v_in,
-                   equivalent_radius=r_eq, pebble_id=ids[keep].astype(np.int32), radius_scale=s,
+                   equivalent_radius=r_eq, pebble_id=peb.ids[keep].astype(np.int32), radius_scale=s,
                    origin=origin, summary=summary)

@@ -31,13 +31,13 @@ from typing import Any
 
 import numpy as np
 
-from ..backends import G_SI
+from ..constants import G_SI
 from ..errors import InputError
 from ..model import FLAG_CONTACT, FLAG_ERODED, PROJECTILE, TARGET, Body, Snapshot
 from ..options import Options, opt
 from .displacement import Bands, displacement, find_bands
 from .distribution import SlopeFit, cumulative, fit_slope
-from .escape import bind_fragments, classify, gravity_backend, specific_binding_energy_J_per_kg
+from .escape import BindingResult, bind_fragments, classify, gravity_backend, specific_binding_energy_J_per_kg
 from .fragments import (DAMAGE_PROXIES, DEFAULT_LINK_FACTOR, SECOND_SHELL, BodyLinker, FragmentTable,
                         eligible_mask, fragment_table)
 
@@ -143,52 +143,40 @@ def _hist(values: np.ndarray, weights: np.ndarray, edges: np.ndarray) -> np.ndar
     return np.histogram(values, bins=edges, weights=weights)[0]
 
 
-def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None, *,
-            impact_point: np.ndarray | None = None, q_J_per_kg: float | None = None, G: float = G_SI,
-            gravity=None) -> AnalysisResult:
-    """Analyse one run: fragments, largest remnant, N(>=m) slope, bound/unbound, displacement.
+@dataclass(frozen=True)
+class _Fragments:
+    """``analyse``'s fragments of the final snapshot, the largest remnant and the N(>=m) fit."""
 
-    initial: the t = 0 body (target + projectile); final: the last snapshot.
-    impact_point (3,) m: default :func:`estimate_impact_point`. q_J_per_kg: the
-    run's specific impact energy, default :func:`specific_impact_energy`. G: m^3
-    kg^-1 s^-2. gravity: a GravityBackend instance overriding ``opts.gravity_backend``.
-    """
-    opts = opts or AnalysisOptions()
-    _check_pair(initial, final)
-    n = initial.n
-    m = initial.mass
-    h = initial.h
+    link_factor: float
+    linker: BodyLinker
+    fid: np.ndarray
+    table: FragmentTable
+    slope: SlopeFit
+    n_below: int
+    notes: tuple[str, ...]
+
+
+def _find_fragments(initial: Body, final: Snapshot, opts: AnalysisOptions, eroded: np.ndarray) -> _Fragments:
+    """Lattice, link length, fragments and largest remnant; the slope fit of the rest."""
     notes: list[str] = []
-    tgt = initial.body_id == TARGET
-    m_target = float(m[tgt].sum())
-    if m_target <= 0:
-        raise InputError("analyse: the initial body has no target particles (body_id 0)")
-    m_total = float(m.sum())
-    eroded = (final.eroded if final.eroded is not None else np.zeros(n, bool)) | (
-        (initial.flags & FLAG_ERODED) != 0)
-    alive = ~eroded
-
-    # ---- lattice, link length, fragments and largest remnant
+    m = initial.mass
     f_link = float(opts.link_length_factor)
     # spacing and bridging bonds of the undamaged t = 0 body (edge / corner contacts of a porous
     # fill), per body
     linker = BodyLinker.for_body(initial.position, initial.spacing, (initial.flags & FLAG_ERODED) != 0,
                                  initial.body_id, link_length_factor=f_link)
-    geo, bonds = linker.geometry, linker.bonds
-    dx = geo.spacing_m
+    dx = linker.geometry.spacing_m
     if not 1.0 < f_link < SECOND_SHELL:
         notes.append(f"link length {f_link:g} dx lies outside the gap between the first (1 dx) and the "
                      f"second (sqrt 2 dx) neighbour shell: fragments depend on noise or merge across edges")
     if abs(dx - initial.spacing) > 0.02 * initial.spacing:
         notes.append(f"median nearest-neighbour distance {dx:.4g} m differs from the body's spacing "
                      f"{initial.spacing:.4g} m; links use the measured one")
-    mask = eligible_mask(final.damage, eroded, n, damage_proxy=opts.damage_proxy,
+    mask = eligible_mask(final.damage, eroded, initial.n, damage_proxy=opts.damage_proxy,
                          damage_threshold=opts.damage_threshold)
     fid = linker.label(final.position, m, mask)
     table = fragment_table(fid, final.position, final.velocity, m, initial.pebble_id, initial.body_id,
                            final.damage)
-    n_frag0 = bonds.n_components  # the same definition on the undamaged t = 0 body
-    m_lr = float(table.mass_kg[0]) if table.n else 0.0
     dm = float(np.median(m))
     if opts.fit_mass_range_kg is not None:
         lo, hi = opts.fit_mass_range_kg
@@ -200,9 +188,28 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
     if slope.reason:
         notes.append("fragment slope: " + slope.reason)
     n_below = int((rest < lo * (1 - 1e-9)).sum())
-    mc, Nc = cumulative(rest)
+    return _Fragments(f_link, linker, fid, table, slope, n_below, tuple(notes))
 
-    # ---- bound / unbound per fragment (fully damaged free particles are one-particle fragments)
+
+@dataclass(frozen=True)
+class _Binding:
+    """``analyse``'s bound / unbound units: the fragments, then the free particles (one unit each)."""
+
+    free: np.ndarray
+    in_unit: np.ndarray
+    unbound: np.ndarray
+    u_mass: np.ndarray
+    u_npart: np.ndarray
+    u_x0: np.ndarray
+    u_bound: np.ndarray
+    bind: BindingResult | None
+    notes: tuple[str, ...]
+
+
+def _bind_units(initial: Body, final: Snapshot, frag: _Fragments, alive: np.ndarray, G: float) -> _Binding:
+    """Bound / unbound per fragment (fully damaged free particles are one-particle fragments)."""
+    notes: list[str] = []
+    n, m, fid, table = initial.n, initial.mass, frag.fid, frag.table
     free = alive & (fid < 0)
     ifree = np.flatnonzero(free)
     K = table.n
@@ -230,8 +237,13 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
     u_bound = bind.bound if bind is not None else np.zeros(u_mass.size, bool)
     unbound = np.zeros(n, bool)
     unbound[in_unit] = ~u_bound[unit[in_unit]]
+    return _Binding(free, in_unit, unbound, u_mass, u_npart, u_x0, u_bound, bind, tuple(notes))
 
-    # ---- per-particle escape diagnostic (speeds relative to the remnant's velocity)
+
+def _escape_diagnostic(final: Snapshot, m: np.ndarray, table: FragmentTable, alive: np.ndarray,
+                       opts: AnalysisOptions, gravity, G: float):
+    """Per-particle escape diagnostic (speeds relative to the remnant's velocity): (vref, esc | None, notes)."""
+    notes: list[str] = []
     if table.n:
         vref = table.velocity_m_s[0]
     elif alive.any():
@@ -244,27 +256,14 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
     else:
         grav = gravity if gravity is not None else gravity_backend(opts.gravity_backend, G)
         esc = classify(final.position, final.velocity, m, vref, include=alive, gravity=grav)
+    return vref, esc, tuple(notes)
 
-    # ---- displacement and bands
-    disp = displacement(initial.position, final.position)
-    hm = float(np.median(h))
-    blo, bhi = (b * hm for b in opts.band_displacement)
-    bands = find_bands(initial.position, dx, m, disp, blo, bhi, include=alive,
-                       contact=(initial.flags & FLAG_CONTACT) != 0, link_length_factor=f_link,
-                       min_particles=opts.band_min_particles)
 
-    ip = estimate_impact_point(initial) if impact_point is None else np.asarray(impact_point, float).reshape(3)
-    q = specific_impact_energy(initial) if q_J_per_kg is None else float(q_J_per_kg)
-
-    # ---- summary
-    xt = initial.position[tgt]
-    ctr = (m[tgt, None] * xt).sum(0) / m_target
-    rg = math.sqrt(float((m[tgt] * np.sum((xt - ctr) ** 2, axis=1)).sum()) / m_target)
-    r_eq = math.sqrt(5.0 / 3.0) * rg
-    qb = specific_binding_energy_J_per_kg(m_target, r_eq, G) if r_eq > 0 else float("nan")
-    mu = float(m[unbound].sum())
-    nb = int(u_bound[1:].sum()) if u_bound.size else 0
-    s: dict[str, Any] = {
+def _fragment_summary(frag: _Fragments, opts: AnalysisOptions, m_target: float) -> dict[str, Any]:
+    """The summary's fragment, slope-fit and lattice keys."""
+    table, slope, bonds, dx = frag.table, frag.slope, frag.linker.bonds, frag.linker.geometry.spacing_m
+    m_lr = float(table.mass_kg[0]) if table.n else 0.0
+    return {
         "m_lr_fraction": m_lr / m_target,
         "m_lr_kg": m_lr,
         "m_lr_n_particles": int(table.n_particles[0]) if table.n else 0,
@@ -272,11 +271,11 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
         "m_lr_target_fraction": float(table.target_fraction[0]) if table.n else float("nan"),
         "second_largest_fraction": float(table.mass_kg[1]) / m_target if table.n > 1 else 0.0,
         "n_fragments": table.n,
-        "n_fragments_initial": n_frag0,
+        "n_fragments_initial": bonds.n_components,  # the same definition on the undamaged t = 0 body
         "n_fragments_initial_contacts": bonds.n_contact_components,
         "n_bridging_bonds": bonds.n,
         "n_fragments_resolved": int((table.n_particles[1:] >= opts.fit_min_particles).sum()) + int(table.n > 0),
-        "n_fragments_below_fit": n_below,
+        "n_fragments_below_fit": frag.n_below,
         "fragment_fit_min_particles": int(opts.fit_min_particles),
         "fragment_slope": slope.slope,
         "fragment_slope_err": slope.slope_err,
@@ -286,22 +285,37 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
         "fragment_fit_m_lo_kg": slope.m_lo_kg,
         "fragment_fit_m_hi_kg": slope.m_hi_kg,
         "fragment_fit_n": slope.n,
-        "link_length_factor": f_link,
-        "link_length_m": f_link * dx,
+        "link_length_factor": frag.link_factor,
+        "link_length_m": frag.link_factor * dx,
         "lattice_spacing_m": dx,
-        "lattice": geo.lattice,
+        "lattice": frag.linker.geometry.lattice,
+    }
+
+
+def _mass_summary(initial: Body, final: Snapshot, opts: AnalysisOptions, bnd: _Binding, eroded: np.ndarray,
+                  disp: np.ndarray, bands: Bands, m_target: float, m_total: float, G: float) -> dict[str, Any]:
+    """The summary's mass, binding, target, displacement and band keys."""
+    m, alive, unbound, u_bound, bind = initial.mass, ~eroded, bnd.unbound, bnd.u_bound, bnd.bind
+    tgt = initial.body_id == TARGET
+    xt = initial.position[tgt]
+    ctr = (m[tgt, None] * xt).sum(0) / m_target
+    rg = math.sqrt(float((m[tgt] * np.sum((xt - ctr) ** 2, axis=1)).sum()) / m_target)
+    r_eq = math.sqrt(5.0 / 3.0) * rg
+    qb = specific_binding_energy_J_per_kg(m_target, r_eq, G) if r_eq > 0 else float("nan")
+    mu = float(m[unbound].sum())
+    return {
         "target_mass_kg": m_target,
         "total_mass_kg": m_total,
         "eroded_mass_fraction": float(m[eroded].sum()) / m_total,
         "damaged_target_mass_fraction": float(m[tgt & (final.damage >= opts.damage_threshold)].sum()) / m_target,
-        "free_particle_mass_fraction": float(m[free].sum()) / m_total,
-        "n_free_particles": int(free.sum()),
-        "bound_mass_fraction": float(m[in_unit & ~unbound].sum()) / m_total,
+        "free_particle_mass_fraction": float(m[bnd.free].sum()) / m_total,
+        "n_free_particles": int(bnd.free.sum()),
+        "bound_mass_fraction": float(m[bnd.in_unit & ~unbound].sum()) / m_total,
         "unbound_mass_fraction": mu / m_total,
         "unbound_mass_kg": mu,
         "unbound_target_mass_fraction": float(m[unbound & tgt].sum()) / m_target,
         "bound_aggregate_mass_fraction": (bind.aggregate_mass_kg / m_target) if bind is not None else 0.0,
-        "n_bound_fragments": nb,
+        "n_bound_fragments": int(u_bound[1:].sum()) if u_bound.size else 0,
         "n_unbound_fragments": int((~u_bound).sum()),
         "binding_iterations": bind.iterations if bind is not None else 0,
         "binding_converged": int(bind.converged) if bind is not None else 1,
@@ -314,21 +328,65 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
         "band_particles": int(bands.n_particles.sum()),
         "time_s": float(final.time),
     }
+
+
+def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None, *,
+            impact_point: np.ndarray | None = None, q_J_per_kg: float | None = None, G: float = G_SI,
+            gravity=None) -> AnalysisResult:
+    """Analyse one run: fragments, largest remnant, N(>=m) slope, bound/unbound, displacement.
+
+    initial: the t = 0 body (target + projectile); final: the last snapshot.
+    impact_point (3,) m: default :func:`estimate_impact_point`. q_J_per_kg: the
+    run's specific impact energy, default :func:`specific_impact_energy`. G: m^3
+    kg^-1 s^-2. gravity: a GravityBackend instance overriding ``opts.gravity_backend``.
+    """
+    opts = opts or AnalysisOptions()
+    _check_pair(initial, final)
+    n = initial.n
+    m = initial.mass
+    tgt = initial.body_id == TARGET
+    m_target = float(m[tgt].sum())
+    if m_target <= 0:
+        raise InputError("analyse: the initial body has no target particles (body_id 0)")
+    m_total = float(m.sum())
+    eroded = (final.eroded if final.eroded is not None else np.zeros(n, bool)) | (
+        (initial.flags & FLAG_ERODED) != 0)
+    alive = ~eroded
+
+    frag = _find_fragments(initial, final, opts, eroded)
+    table, n_frag0 = frag.table, frag.linker.bonds.n_components
+    bnd = _bind_units(initial, final, frag, alive, G)
+    vref, esc, esc_notes = _escape_diagnostic(final, m, table, alive, opts, gravity, G)
+    notes = [*frag.notes, *bnd.notes, *esc_notes]
+
+    # ---- displacement and bands
+    disp = displacement(initial.position, final.position)
+    hm = float(np.median(initial.h))
+    blo, bhi = (b * hm for b in opts.band_displacement)
+    bands = find_bands(initial.position, frag.linker.geometry.spacing_m, m, disp, blo, bhi, include=alive,
+                       contact=(initial.flags & FLAG_CONTACT) != 0, link_length_factor=frag.link_factor,
+                       min_particles=opts.band_min_particles)
+
+    ip = estimate_impact_point(initial) if impact_point is None else np.asarray(impact_point, float).reshape(3)
+    q = specific_impact_energy(initial) if q_J_per_kg is None else float(q_J_per_kg)
+
+    # ---- summary
+    s: dict[str, Any] = {**_fragment_summary(frag, opts, m_target),
+                         **_mass_summary(initial, final, opts, bnd, eroded, disp, bands, m_target, m_total, G)}
     if math.isfinite(q):
-        s["q_J_per_kg"] = q
-        s["q_erg_per_g"] = q * 1e4
-        s["q_over_binding"] = q / qb if qb > 0 else float("nan")
-    curves: dict[str, dict[str, np.ndarray]] = {
-        "fragment_cdf": {"mass_kg": mc, "n_greater_equal": Nc},
-    }
-    particles: dict[str, np.ndarray] = {"fragment_id": fid.astype(np.int32), "displacement_m": disp,
-                                        "band_id": bands.band_id.astype(np.int32), "unbound": unbound}
-    if bind is not None:
-        r0 = np.linalg.norm(u_x0 - ip, axis=1)
-        curves["fragment_speeds"] = {"mass_kg": u_mass, "n_particles": u_npart.astype(float),
-                                     "speed_rel_m_s": bind.speed_rel_m_s, "escape_speed_m_s": bind.escape_speed_m_s,
-                                     "distance_m": bind.distance_m, "initial_distance_from_impact_m": r0,
-                                     "bound": u_bound.astype(float)}
+        qb = s["target_binding_energy_J_per_kg"]
+        s.update(q_J_per_kg=q, q_erg_per_g=q * 1e4, q_over_binding=q / qb if qb > 0 else float("nan"))
+    mc, Nc = cumulative(table.mass_kg[1:])
+    curves: dict[str, dict[str, np.ndarray]] = {"fragment_cdf": {"mass_kg": mc, "n_greater_equal": Nc}}
+    particles: dict[str, np.ndarray] = {"fragment_id": frag.fid.astype(np.int32), "displacement_m": disp,
+                                        "band_id": bands.band_id.astype(np.int32), "unbound": bnd.unbound}
+    if bnd.bind is not None:
+        r0 = np.linalg.norm(bnd.u_x0 - ip, axis=1)
+        curves["fragment_speeds"] = {"mass_kg": bnd.u_mass, "n_particles": bnd.u_npart.astype(float),
+                                     "speed_rel_m_s": bnd.bind.speed_rel_m_s,
+                                     "escape_speed_m_s": bnd.bind.escape_speed_m_s,
+                                     "distance_m": bnd.bind.distance_m, "initial_distance_from_impact_m": r0,
+                                     "bound": bnd.u_bound.astype(float)}
     speed_p = np.linalg.norm(final.velocity - vref, axis=1)
     if esc is not None:
         mup = float(m[esc.unbound].sum())
@@ -340,7 +398,7 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
     else:
         s.update(unbound_mass_fraction_per_particle=float("nan"), bound_mass_fraction_per_particle=float("nan"))
         particles.update(speed_rel_m_s=speed_p)
-    curves.update(_speed_curves(speed_p, None if esc is None else esc.escape_speed_m_s, unbound,
+    curves.update(_speed_curves(speed_p, None if esc is None else esc.escape_speed_m_s, bnd.unbound,
                                 initial.position, m, ip, alive, opts.speed_bins))
     if notes:
         s["notes"] = "; ".join(notes)
@@ -351,7 +409,7 @@ def analyse(initial: Body, final: Snapshot, opts: AnalysisOptions | None = None,
              "unbound %.4g (per particle %.4g)", s["m_lr_fraction"], s["n_fragments"], n_frag0,
              s["fragment_slope"], s["fragment_slope_err"], s["fragment_slope_spread"], s["unbound_mass_fraction"],
              s["unbound_mass_fraction_per_particle"])
-    return AnalysisResult(summary=s, fragments=table, slope=slope, curves=curves, particles=particles,
+    return AnalysisResult(summary=s, fragments=table, slope=frag.slope, curves=curves, particles=particles,
                           bands=bands, impact_point_m=ip, notes=tuple(notes), options=opts)
 
 

@@ -19,7 +19,7 @@ import pytest
 from rubblebridge.errors import InputError
 from rubblebridge.pipeline.study import Study
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 THESIS = sorted((ROOT / "inputs" / "thesis").glob("*.toml"))
 TINY = ROOT / "tests" / "data" / "tiny.toml"
 

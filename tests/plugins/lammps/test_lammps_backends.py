@@ -17,7 +17,7 @@ import rubblebridge
 from rubblebridge.backends import GravityBackend, GravityOptions, StageContext
 from rubblebridge.errors import InputError, SolverError
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))   # tests/: conformance
 from conformance import SolverConformance, tiny_impact  # noqa: E402
 
 pytest.importorskip("lammps")
@@ -371,7 +371,7 @@ if MPI.COMM_WORLD.Get_rank() == 0:
 def test_mpirun_two_ranks_gravity(tmp_path, engine):
     """mpirun -np 2 python: gravity gathered across ranks equals direct (1e-12); the trajectory
     agrees with the serial one (1e-4 relative; see below why not bitwise)."""
-    tests = str(Path(__file__).parent)
+    tests = str(Path(__file__).resolve().parents[2])
     res = {}
     for np_ in (1, 2):
         script = tmp_path / f"run{np_}.py"
@@ -479,7 +479,7 @@ def test_export_mpirun_matches_mpirun_api(tmp_path):
 
     script = tmp_path / "api.py"
     exp = tmp_path / "export"
-    script.write_text(_MPI_EXPORT_SCRIPT.format(tests=str(Path(__file__).parent), wd=str(tmp_path / "w"),
+    script.write_text(_MPI_EXPORT_SCRIPT.format(tests=str(Path(__file__).resolve().parents[2]), wd=str(tmp_path / "w"),
                                                 out=str(tmp_path / "api.npy"), exp=str(exp)))
     p = subprocess.run([str(BIN / "mpirun"), "-np", "2", sys.executable, str(script)], capture_output=True,
                        text=True, timeout=600)

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from rubblebridge import runfile
 from rubblebridge.errors import InputError
 
-INPUTS = Path(__file__).resolve().parent.parent / "inputs"
+INPUTS = Path(__file__).resolve().parents[2] / "inputs"
 QUICK = INPUTS / "quickstart.toml"
 BASE = tomllib.loads(QUICK.read_text())
 

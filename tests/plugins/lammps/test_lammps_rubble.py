@@ -560,7 +560,7 @@ def test_no_compiler_means_unavailable_and_exit_2(tmp_path):
     line = [ln for ln in p.stdout.splitlines() if "lammps-rubble" in ln][0]
     assert "no C++ compiler" in line and "lammps-smd" in line
     assert any("lammps-smd" in ln and "yes" in ln for ln in p.stdout.splitlines())
-    qs = Path(__file__).parents[1] / "inputs" / "quickstart.toml"
+    qs = Path(__file__).resolve().parents[3] / "inputs" / "quickstart.toml"
     p = subprocess.run([rb, "validate", str(qs), "--set", "solver.backend=lammps-rubble"], env=env,
                        capture_output=True, text=True, timeout=120)
     if "--set" in p.stderr and "unrecognized" in p.stderr:   # pragma: no cover - older CLI

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-TINY = Path(__file__).resolve().parent / "data" / "tiny.toml"
+TINY = Path(__file__).resolve().parents[1] / "data" / "tiny.toml"
 
 
 def _traced(run, stage_codes: dict, **execute_kw) -> list[tuple[str, str]]:

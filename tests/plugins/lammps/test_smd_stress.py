@@ -170,7 +170,7 @@ def test_tlsph_stress_from_compute(tmp_path, monkeypatch):
     snapshot's S (catches a column mix-up); p = -tr(sigma)/3 of the compute."""
     import sys
 
-    sys.path.insert(0, str(Path(__file__).parent))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))   # tests/: conformance
     from conformance import tiny_impact  # noqa: PLC0415
 
     raw = record_machdyn_stress(monkeypatch)
@@ -190,7 +190,7 @@ def test_export_tlsph_dumps_carry_the_stress(tmp_path):
     import subprocess
     import sys
 
-    sys.path.insert(0, str(Path(__file__).parent))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))   # tests/: conformance
     from conformance import tiny_impact  # noqa: PLC0415
     from rubblebridge_lammps.export import export_lammps, read_dumps  # noqa: PLC0415
 
