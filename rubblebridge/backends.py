@@ -29,16 +29,15 @@ from typing import TYPE_CHECKING, Any, Callable, ClassVar
 
 import numpy as np
 
+from .constants import G_SI  # noqa: F401 (re-exported for plugins: m^3 kg^-1 s^-2)
 from .errors import InputError, Unsupported  # noqa: F401 (Unsupported: what a solver raises)
 from .options import Options, opt
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .model import Aggregate, Body, Excised, ImpactSetup, Material, PebbleSet, Snapshot, SolverResult
-    from .reaccumulate import HandOff, Reaccumulation
+    from .model import (Aggregate, Body, Excised, HandOff, ImpactSetup, Material, PebbleSet, Reaccumulation, Snapshot,
+                        SolverResult)
 
 ROLES = ("aggregator", "filler", "solver", "gravity", "reaccumulator")
-
-from .constants import G_SI  # noqa: E402,F401 (re-exported: m^3 kg^-1 s^-2)
 
 
 class Backend(abc.ABC):
@@ -338,8 +337,8 @@ class ReaccumulatorOptions(Options):
 
 
 class ReaccumulatorBackend(Backend):
-    """End state of an impact as spheres (a :class:`~rubblebridge.reaccumulate.HandOff`) ->
-    their gravitational re-accumulation (a :class:`~rubblebridge.reaccumulate.Reaccumulation`)."""
+    """End state of an impact as spheres (a :class:`~rubblebridge.model.HandOff`) ->
+    their gravitational re-accumulation (a :class:`~rubblebridge.model.Reaccumulation`)."""
 
     role = "reaccumulator"
     Options = ReaccumulatorOptions

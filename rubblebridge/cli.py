@@ -9,9 +9,11 @@ section, bad value, unknown backend) with a one-line message and no traceback;
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import logging
+import os
 import sys
 from typing import Callable, Sequence
 
@@ -307,6 +309,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Unsupported as e:  # the chosen backend cannot express the run file: bad input for it
         _say("rubblebridge: error: not supported by the chosen backend: ", str(e))
         return 2
+    except BrokenPipeError:  # the reader of our output went away (``| head``): not a failure of ours
+        with contextlib.suppress(OSError):
+            sys.stdout = open(os.devnull, "w")   # no second error when Python flushes at exit
+        return 0
     except KeyboardInterrupt:
         print("rubblebridge: interrupted (the archive keeps every completed write; run again to resume)",
               file=sys.stderr)

@@ -197,10 +197,17 @@ def _series_section(rows: list[dict], axes: dict, out: Path, level: float, thesi
 
 def _sets_section(rows: list[dict], thesis: str) -> list[str]:
     lines = ["## Outcome per member", ""]
-    lines += _table(["member", "Q (erg/g)", "M_lr / M_target", "unbound mass fraction", "void fraction"],
+    done = [r for r in rows if r["status"] in ("ran", "skipped")]
+    lines += _table(["member", "Q (erg/g)", "M_lr / M_target", "unbound mass fraction", "void fraction",
+                     "stopped", "at t (s)"],
                     [[r["name"], _num(r.get("q_erg_per_g")), _num(r.get("m_lr_fraction")),
-                      _num(r.get("unbound_mass_fraction")), _num(r.get("void_fraction"))] for r in rows
-                     if r["status"] in ("ran", "skipped")])
+                      _num(r.get("unbound_mass_fraction")), _num(r.get("void_fraction")), r.get("stop_reason") or "—",
+                      _num(r.get("t_end_s"))] for r in done])
+    capped = [r for r in done if r.get("stop_reason") not in ("converged", None)]
+    if capped:
+        lines += [f"{len(capped)} of {len(done)} members reached their end time before the stop rule saw a "
+                  "converged outcome: their M_lr is the value at that time, an upper bound if damage still grows.",
+                  ""]
     if thesis == "steins":
         lines += ["### Beside the thesis", ""] + [f"- {v[1]}" for v in PUBLISHED["steins"].values()] + [""]
     return lines

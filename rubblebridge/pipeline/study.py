@@ -31,6 +31,7 @@ from __future__ import annotations
 import copy
 import itertools
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -170,7 +171,7 @@ class Study:
         base = Path(base_dir)
         out = Path(output_dir) if output_dir is not None else Path(opts.output_dir or f"runs/{name}")
         if not out.is_absolute() and output_dir is None:
-            out = base / out
+            out = Path(os.path.normpath(base / out))   # "inputs/thesis/../../runs/x" -> "runs/x"
         st = cls(data, opts, base, str(name), out, sets=_sets(axes.get("sets")), matrix=_matrix(axes.get("matrix")),
                  scatter=_scatter(axes.get("scatter")), series=_series(axes.get("series"), where),
                  jobqueue=JobqueueOptions.from_mapping(jq, where="study.jobqueue"), campaign=campaign)

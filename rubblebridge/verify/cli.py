@@ -37,7 +37,7 @@ def format_table(records: Sequence[Record | Skipped], engine: str | None = None)
     lines = [head, "-" * len(head)]
     for r in records:
         if isinstance(r, Skipped):
-            # every problem runs on the reference engine (tests/test_verify.py): a skip elsewhere
+            # every problem runs on the reference engine (tests/verify/test_verify.py): a skip elsewhere
             # is physics this engine cannot express, not a pass
             also = " (the reference engine runs this problem)" if engine and not is_reference_engine(engine) else ""
             lines.append(f"{r.problem:<26} {'-':<38} {'':>13} {'':>13} {'':>10} {'':>8}  SKIP{also}: {r.reason}")

@@ -73,5 +73,5 @@ def test_fails_with_wrong_failure_strain_or_no_damage():
         assert not r.passed and r.rel_error > at_least, (mod, r)
 
 
-# the reference engine: tests/test_verify.py SLOW (measured: J 1.7 % high, the failure step within
+# the reference engine: tests/verify/test_verify.py SLOW (measured: J 1.7 % high, the failure step within
 # sigma_f dt / J = 2.7 %; tol 3.4 %)
