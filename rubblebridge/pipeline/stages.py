@@ -72,6 +72,8 @@ def impact_setup(svc: StageServices) -> ImpactSetup:
     return make_impact(body, ex.shape, svc.config.material, svc.options("impact"))
 
 
+#: stage name -> its function ``(services, resume) -> (output, summary)``, for every stage of
+#: ``runfile.STAGES`` (the impact stage also takes the MPI ``rank``)
 STAGE_FUNCTIONS: dict[str, Callable[..., tuple[Any, dict]]] = {
     "pebbles": pebbles_stage,
     "aggregate": aggregate_stage,

@@ -391,7 +391,7 @@ def test_analyse_command_writes_the_analysis_stage(impact_state, tmp_path):
 
 # --------------------------------------------------------------------------- campaigns (full pipeline)
 
-TINY = Path(__file__).resolve().parents[2] / "data" / "tiny.toml"
+TINY = Path(__file__).resolve().parents[1] / "data" / "tiny.toml"
 
 
 def _pipeline_or_skip(solver: str = "reference"):

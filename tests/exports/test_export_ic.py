@@ -17,7 +17,7 @@ from rubblebridge.exports.miluphcuda import draw_flaws, write_miluphcuda
 from rubblebridge.exports.swift import KERNEL_GAMMA_CUBIC, write_swift
 from rubblebridge.run import Run
 
-TINY = Path(__file__).resolve().parents[2] / "data" / "tiny.toml"
+TINY = Path(__file__).resolve().parents[1] / "data" / "tiny.toml"
 
 
 @pytest.fixture(scope="module")

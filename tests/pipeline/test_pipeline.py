@@ -16,7 +16,7 @@ from rubblebridge.archive import Archive
 from rubblebridge.errors import InputError
 from rubblebridge.run import Run
 
-TINY = Path(__file__).resolve().parents[2] / "data" / "tiny.toml"
+TINY = Path(__file__).resolve().parents[1] / "data" / "tiny.toml"
 
 
 @pytest.fixture(scope="module")
