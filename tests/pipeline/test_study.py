@@ -253,8 +253,9 @@ def _results(folder: Path) -> dict:
 @pytest.mark.slow
 def test_dask_local_cluster_spreads_members_and_a_killed_study_resumes_to_the_same_results(tmp_path):
     """A real distributed LocalCluster with 2 workers runs 4 members (both workers used); the same
-    study on the local executor gives bit-identical member results; and a dask study killed (its
-    whole process group, SIGKILL) after its first member resumes to the same results."""
+    study on the local executor, and on a running scheduler given by address, gives bit-identical
+    member results; and a dask study killed (its whole process group, SIGKILL) after its first
+    member resumes to the same results."""
     from rubblebridge.cli import main
     from rubblebridge.pipeline.runner import run_study
 
@@ -269,6 +270,16 @@ def test_dask_local_cluster_spreads_members_and_a_killed_study_resumes_to_the_sa
 
     assert main(["study", str(path), "-o", str(tmp_path / "local"), "--no-progress"]) == 0
     assert _results(tmp_path / "local") == ref
+
+    # any running scheduler, by address (its workers have no "member" resource: none is asked)
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=":0") as lc:
+        assert main(["study", str(path), "-o", str(tmp_path / "remote"), "--executor", "dask", "--scheduler",
+                     lc.scheduler_address, "--no-progress"]) == 0
+    doc = json.loads((tmp_path / "remote" / "study.json").read_text())
+    assert doc["scheduler"].startswith("tcp://") and {m["status"] for m in doc["members"]} == {"ran"}
+    assert _results(tmp_path / "remote") == ref
 
     killed = tmp_path / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
