@@ -235,7 +235,8 @@ _SCATTER = ('[{direction = [1.0, 0.0, 0.0]}, {direction = [0.0, 1.0, 0.0]}, {dir
 
 
 def _results(folder: Path) -> dict:
-    """{member: (its stage summaries without wall times, final positions)} of a study folder."""
+    """{member: (its stage summaries without wall times, final positions)} of a study folder; the
+    ``resumed`` flag is left out (a member the kill interrupted says so, and nothing else may differ)."""
     import numpy as np
 
     from rubblebridge.archive import Archive
@@ -244,8 +245,8 @@ def _results(folder: Path) -> dict:
     out = {}
     for m in doc["members"]:
         a = Archive(m["archive"])
-        s = {st: {k: v for k, v in d.items() if "wall" not in k and not k.endswith("_s") or k == "t_end_s"}
-             for st, d in a.summaries().items()}
+        s = {st: {k: v for k, v in d.items() if ("wall" not in k and not k.endswith("_s") or k == "t_end_s")
+                  and k != "resumed"} for st, d in a.summaries().items()}
         out[m["name"]] = (json.dumps(s, sort_keys=True, default=str), np.asarray(a.snapshot(-1).position).tobytes())
     return out
 
@@ -282,14 +283,24 @@ def test_dask_local_cluster_spreads_members_and_a_killed_study_resumes_to_the_sa
     assert _results(tmp_path / "remote") == ref
 
     killed = tmp_path / "killed"
+    _kill_after_first_member(path, killed, total=4)
+    assert main(["study", str(path), "--executor", "dask", "-o", str(killed), "--no-progress"]) == 0
+    doc = json.loads((killed / "study.json").read_text())
+    assert {m["status"] for m in doc["members"]} == {"ran", "skipped"}
+    assert _results(killed) == ref
+
+
+def _kill_after_first_member(path: Path, out: Path, total: int, timeout: float = 300.0) -> None:
+    """Start ``rubblebridge study PATH --executor dask`` and SIGKILL its whole process group once a
+    member has finished; check that some but not all members were done and no orphan holds a member."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "rubblebridge", "study", str(path), "--executor", "dask", "-o",
-                             str(killed), "--no-progress"], start_new_session=True, env=env,
+                             str(out), "--no-progress"], start_new_session=True, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     t0 = time.time()
     try:
-        while time.time() - t0 < 300:
-            s = killed / "study.json"
+        while time.time() - t0 < timeout:
+            s = out / "study.json"
             if s.exists() and '"status": "ran"' in s.read_text():
                 break
             assert proc.poll() is None, "the study ended before it could be killed"
@@ -297,16 +308,28 @@ def test_dask_local_cluster_spreads_members_and_a_killed_study_resumes_to_the_sa
         os.killpg(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=60)
-    doc = json.loads((killed / "study.json").read_text())
-    assert 1 <= sum(m["status"] == "ran" for m in doc["members"]) < 4
+    doc = json.loads((out / "study.json").read_text())
+    assert 1 <= sum(m["status"] == "ran" for m in doc["members"]) < total
     time.sleep(1.0)
-    for lock in (killed / "members").glob("*.lock"):     # no orphan still holds a member
+    for lock in (out / "members").glob("*.lock"):     # no orphan still holds a member
         with open(lock, "a+") as f:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    assert main(["study", str(path), "--executor", "dask", "-o", str(killed), "--no-progress"]) == 0
-    doc = json.loads((killed / "study.json").read_text())
-    assert {m["status"] for m in doc["members"]} == {"ran", "skipped"}
-    assert _results(killed) == ref
+
+
+@pytest.mark.very_slow
+def test_the_thesis_location_study_killed_on_dask_resumes_to_the_local_results(tmp_path):
+    """Issue #24's acceptance run on the shipped file (12 members, ~15 min on 2 cores each way; not in
+    CI, where the 4-member study above checks the same): exp2_location_laptop on an embedded
+    LocalCluster, killed after its first member and resumed, against --executor local."""
+    from rubblebridge.cli import main
+
+    path = ROOT / "inputs" / "thesis" / "exp2_location_laptop.toml"
+    _kill_after_first_member(path, tmp_path / "dask", total=12, timeout=1800)
+    assert main(["study", str(path), "--executor", "dask", "-o", str(tmp_path / "dask"), "--no-progress"]) == 0
+    assert main(["study", str(path), "-o", str(tmp_path / "local"), "--no-progress"]) == 0
+    a, b = _results(tmp_path / "dask"), _results(tmp_path / "local")
+    assert a.keys() == b.keys() and len(a) == 12
+    assert a == b
 
 
 @pytest.mark.slow
