@@ -62,7 +62,22 @@ def reference() -> str:
             "| key | default (`olivine`) |", "|---|---|"]
     out += [f"| `{k}` | `{v!r}` |" for k, v in MATERIALS["olivine"].to_dict().items() if k != "name"]
     out += ["", "## `[output]`", "", *_table(runfile.OutputOptions), ""]
+    out += _study_reference()
     return "\n".join(out)
+
+
+def _study_reference() -> list[str]:
+    """``[study]`` (and ``[campaign]``, a study with one series) of a study file."""
+    from ..pipeline.campaign import CampaignOptions
+    from ..pipeline.study import JobqueueOptions, StudyOptions
+
+    return ["## `[study]` (study files: `rubblebridge study FILE`)", "",
+            "The members are the product of the axes `sets` (`[study.sets.NAME]`: dotted run-file overrides), "
+            "`matrix` (`[study.matrix]`: dotted key = list of values), `scatter` (a list of tables of impact "
+            "keys), `series` (`[study.series]`: `vary`, `values`) and `seeds`; see docs/studies.md.", "",
+            *_table(StudyOptions), "", "### `[study.jobqueue]`", "", (JobqueueOptions.__doc__ or "").strip(), "",
+            *_table(JobqueueOptions), "", "## `[campaign]` (a study with one series: `rubblebridge campaign FILE`)",
+            "", *_table(CampaignOptions), ""]
 
 
 def main(argv=None) -> int:
