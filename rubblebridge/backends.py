@@ -299,6 +299,9 @@ class SolverBackend(Backend):
     #: directly: ``rubblebridge verify`` runs it by default and ``crossval`` compares the
     #: other engines with it (``rubblebridge.verify.reference_engine``)
     reference_engine: ClassVar[bool] = False
+    #: measured cost of one particle step in core-seconds (with k-D tree gravity), for the cost a
+    #: ``rubblebridge study --dry-run`` estimates; None: unmeasured (the host's default is used)
+    particle_step_core_s: ClassVar[float | None] = None
 
     @abc.abstractmethod
     def run(self, setup: "ImpactSetup", gravity: GravityBackend | None, ctx: StageContext) -> "SolverResult":

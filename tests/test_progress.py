@@ -38,7 +38,9 @@ def test_resumed_part_rate_excludes_the_time_before_the_resume():
     assert "t = 90.00 / 150.0 ms" in line, line
     m, s = re.search(r"< (\d+):(\d+)", line).groups()
     assert 60 * int(m) + int(s) <= 2, line   # 60 ms left at 15 ms per ~0.2 s: ~0.8 s, not minutes
-    assert float(re.search(r"([0-9.]+) steps/s", line).group(1)) < 100 / 0.2
+    # 100 steps in >= 0.2 s: <= 500 steps/s shown (rounded: "500" at exactly 0.2 s); counting the 5000 steps
+    # before the resume would show >= 25,500
+    assert float(re.search(r"([0-9.]+) steps/s", line).group(1)) < 2 * 100 / 0.2
 
 
 def test_disabled_bar_writes_nothing():

@@ -47,6 +47,8 @@ class LammpsSmd(_LammpsSolver):
 
     name = "lammps-smd"
     engine = "smd"
+    #: lammps-rubble's cost times 7.5e5 / 4.4e5 particle steps/s (benchmarks/lammps_rubble.py, docs/benchmarks.md)
+    particle_step_core_s = 2.0 / 9.19e5 * 7.5 / 4.4
     default_priority = 10  # the default while lammps-rubble is unavailable
     Options = LammpsSmdOptions
 
@@ -88,6 +90,8 @@ class LammpsRubble(_LammpsSolver):
     compiled LAMMPS plugin (pair + fix ``rubble/sph``); one discretisation with ``reference``."""
 
     name = "lammps-rubble"
+    #: the quickstart (6957 particles, kdtree gravity): 9.19e5 particle steps/s on 2 threads (2026-12-24)
+    particle_step_core_s = 2.0 / 9.19e5
     engine = "rubble"
     default_priority = 20  # the default solver (above lammps-smd)
     Options = LammpsRubbleOptions

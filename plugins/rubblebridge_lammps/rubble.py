@@ -9,7 +9,7 @@ Jaumann rate with radial return, Mie-Grueneisen (both branches, energy term), Co
 strength, Ivanov damage, p >= 0 at D = 1, erosion on the geometric strain, the leapfrog
 with predicted state and the Courant step dt = min(cfl h / (c + |v|), dt_force sqrt(h/|a|)).
 Started from the same state with the same options, both engines agree to round-off on the
-first steps (tests/test_lammps_rubble.py).
+first steps (tests/plugins/lammps/test_lammps_rubble.py).
 
 Self-gravity: any gravity backend through ``fix external pf/callback``, split into the pair
 style's short-range part and a long-range part held between evaluations

@@ -22,7 +22,7 @@ def det_f_from_green_strain(E6: np.ndarray) -> np.ndarray:
 
 
 #: MACHDYN's Cauchy stress is tension positive: sigma = -p I + S (pair_smd_ulsph.cpp
-#: AssembleStressTensor; TLSPH the same); tests/test_smd_stress.py flips this to show its checks fail
+#: AssembleStressTensor; TLSPH the same); tests/plugins/lammps/test_smd_stress.py flips this to show its checks fail
 MACHDYN_TENSION_POSITIVE = True
 
 

@@ -54,6 +54,8 @@ class ReferenceSolver(SolverBackend):
     Options = ReferenceOptions
     #: the host's material model in plain numpy: the engine the others are verified against
     reference_engine = True
+    #: lammps-rubble's cost times 7.5e5 / 4.5e4 particle steps/s (benchmarks/lammps_rubble.py, docs/benchmarks.md)
+    particle_step_core_s = 2.0 / 9.19e5 * 7.5e5 / 4.5e4
 
     def run(self, setup, gravity, ctx):
         from ._solver import ReferenceRun

@@ -6,8 +6,8 @@ the estimate ``validate`` checks against memory); steps
 = t_end / dt with dt = C_cfl h / (c_L + v_imp) (the solver's Courant rule, c_L the material's
 longitudinal wave speed; with ``stop_when_converged`` t_end is the cap, so this is an upper
 bound); core-hours = N steps k / 3600 with k the cost of one particle step measured for
-``lammps-rubble`` with k-D tree gravity (:data:`CORE_S_PER_PARTICLE_STEP`) times the solver's
-measured ratio to it (:data:`SOLVER_COST`); disk = N (snapshots
+each solver backend (its ``particle_step_core_s``; lammps-rubble's, :data:`CORE_S_PER_PARTICLE_STEP`,
+for one that declares none); disk = N (snapshots
 + 1) times the bytes an archive stores per particle and snapshot (:data:`BYTES_PER_PARTICLE_SNAPSHOT`).
 The aggregation is counted in pebbles (REBOUND's cost grows with them), not in core-hours.
 """
@@ -20,13 +20,10 @@ from .. import runfile
 from .sharing import plan_sharing, stage_hashes
 from .study import Study
 
-#: core-seconds per particle step: the quickstart (lammps-rubble + kdtree, 6957 particles, 10400
-#: steps) ran 9.19e5 particle steps/s on 2 threads of this project's 2-core machine (2026-12)
+#: core-seconds per particle step of a solver that declares none (its ``particle_step_core_s``):
+#: the quickstart's (lammps-rubble + kdtree, 6957 particles, 10400 steps: 9.19e5 particle steps/s
+#: on 2 threads of this project's 2-core machine, 2026-12)
 CORE_S_PER_PARTICLE_STEP = 2.0 / 9.19e5
-#: cost of a particle step relative to lammps-rubble, measured in one run (benchmarks/lammps_rubble.py,
-#: docs/benchmarks.md: 7.5e5 particle steps/s lammps-rubble, 4.4e5 lammps-smd, 4.5e4 reference);
-#: other engines are counted as lammps-rubble
-SOLVER_COST = {"lammps-rubble": 1.0, "lammps-smd": 7.5 / 4.4, "reference": 75.0 / 4.5}
 #: the quickstart's archive: 32.6 MB for 36 snapshots of 6957 particles (trajectory + stages)
 BYTES_PER_PARTICLE_SNAPSHOT = 130.0
 #: the thesis's runs (MODEL.md §11), for the comparison the README makes
@@ -63,9 +60,20 @@ def member_cost(study: Study, m, shapes: dict | None = None) -> MemberCost:
     dt = float(so.cfl) * float(fo.h) / (c + float(imp.speed))
     steps = min(float(so.t_end) / dt, float(so.max_steps))
     peb = cfg.options["pebbles"]
-    k = CORE_S_PER_PARTICLE_STEP * SOLVER_COST.get(str(cfg.backends.get("solver")), 1.0)
+    k = _step_cost(cfg.backends.get("solver"))
     return MemberCost(m.name, int(peb.n), n, steps, n * steps * k / 3600.0,
                       n * (int(so.n_snapshots) + 1) * BYTES_PER_PARTICLE_SNAPSHOT)
+
+
+def _step_cost(solver: str | None) -> float:
+    """Core-seconds per particle step of a solver backend (its declared cost, else the default)."""
+    from ..plugins import get_registry
+
+    try:
+        k = get_registry().get("solver", str(solver)).particle_step_core_s
+    except Exception:  # noqa: BLE001 - an unavailable backend: the default estimate
+        k = None
+    return float(k) if k else CORE_S_PER_PARTICLE_STEP
 
 
 def dry_run(study: Study) -> str:
@@ -89,8 +97,7 @@ def dry_run(study: Study) -> str:
     tot_h = sum(c.core_hours for c in costs)
     tot_d = sum(c.disk_bytes for c in costs)
     lines.append(f"  total: {tot_h:.4g} core-hours, {tot_d / 1e9:.4g} GB (upper bounds: t_end is the cap; "
-                 f"{CORE_S_PER_PARTICLE_STEP:.3g} core-s per particle step, measured for lammps-rubble, times "
-                 "the measured ratio of the run's solver)")
+                 "the solver's measured cost per particle step)")
     lines.append(f"  thesis's runs for comparison: {THESIS_RUN['particles']:.0e} particles, "
                  f"{THESIS_RUN['t_end_s']:g} s simulated")
     return "\n".join(lines)
