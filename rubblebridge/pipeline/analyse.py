@@ -16,7 +16,7 @@ from ..errors import ArchiveError, InputError
 from ..model import ImpactSetup
 from ..analysis.core import AnalysisOptions, AnalysisResult, analyse
 
-log = logging.getLogger("rubblebridge.analysis.stage")
+log = logging.getLogger("rubblebridge.pipeline.analyse")
 
 
 def analyse_archive(archive: Archive | str | Path, setup: ImpactSetup | None = None,

@@ -32,16 +32,18 @@ import logging
 import math
 import multiprocessing
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from ..errors import InputError, RubbleBridgeError
-from ..options import Options, opt
 from ..analysis.qstar import QStar, q_star
+from ..errors import InputError, RubbleBridgeError
+from ..exports.write import write_text
+from ..options import Options, opt
+from .runner import json_safe
+from .sharing import copy_atomic
 
-log = logging.getLogger("rubblebridge.analysis.campaign")
+log = logging.getLogger("rubblebridge.pipeline.campaign")
 
 
 @dataclass(frozen=True)
@@ -243,9 +245,7 @@ def _seed_shared_stages(cp: Campaign, todo: list[Member], progress: bool) -> Non
     Run.from_dict(cp.member_data(fresh[0]), base_dir=cp.base_dir, output=shared, name=f"{cp.name}_shared",
                   progress=progress).execute(until=upto)
     for m in fresh:
-        tmp = m.archive.with_name(m.archive.name + ".tmp")
-        shutil.copyfile(shared, tmp)
-        os.replace(tmp, m.archive)
+        copy_atomic(shared, m.archive)
 
 
 _THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -363,14 +363,14 @@ def run_campaign(cp: Campaign, *, progress: bool = False, figures: bool = True) 
     summary = {
         "campaign": cp.name, "vary": cp.options.vary, "kind": qs.kind, "note": qs.note,
         "m_lr_source": f"{cp.last_stage}.m_lr_fraction",
-        "qstar": _json_safe(qs.summary()),
-        "qstar_s": _json_safe(qs_s.summary()) if qs_s is not None else None,
-        "crossings": [_json_safe({"q_J_per_kg": c.q_J_per_kg, "q_erg_per_g": c.q_erg_per_g,
+        "qstar": json_safe(qs.summary()),
+        "qstar_s": json_safe(qs_s.summary()) if qs_s is not None else None,
+        "crossings": [json_safe({"q_J_per_kg": c.q_J_per_kg, "q_erg_per_g": c.q_erg_per_g,
                                   "q_log_interp_J_per_kg": c.q_log_J_per_kg,
                                   "bracket_J_per_kg": [c.q_lo_J_per_kg, c.q_hi_J_per_kg],
                                   "m_lr_fraction_bracket": [c.m_lo, c.m_hi], "direction": c.direction})
                       for c in qs.crossings],
-        "members": [_json_safe({"name": r.member.name, "value": r.member.value, "archive": str(r.member.archive),
+        "members": [json_safe({"name": r.member.name, "value": r.member.value, "archive": str(r.member.archive),
                                 "q_J_per_kg": r.q_J_per_kg, "q_erg_per_g": r.q_J_per_kg * 1e4,
                                 "m_lr_fraction": r.m_lr_fraction, "m_lr_fraction_analysis": ms,
                                 "skipped": r.skipped, "error": r.error,
@@ -380,20 +380,8 @@ def run_campaign(cp: Campaign, *, progress: bool = False, figures: bool = True) 
         "figures": [str(p) for p in paths],
     }
     spath = cp.output_dir / "campaign.json"
-    tmp = spath.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(summary, indent=1, default=str))
-    os.replace(tmp, spath)
+    write_text(spath, json.dumps(summary, indent=1, default=str))
     return CampaignResult(cp.name, cp.options.vary, results, qs, tuple(paths), spath, qs_s)
-
-
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    return obj
 
 
 def report(res: CampaignResult) -> str:

@@ -25,9 +25,10 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Iterator
 
 from ..errors import InputError, RubbleBridgeError
+from ..exports.write import write_text
 from .study import Study, StudyMember
 
 log = logging.getLogger("rubblebridge.pipeline.executors")
@@ -61,9 +62,7 @@ def write_job(study: Study, m: StudyMember) -> MemberJob:
     text = json.dumps({"data": study.member_data(m), "base_dir": str(Path(study.base_dir).resolve()),
                        "archive": str(m.archive.resolve()), "name": f"{study.name}_{m.name}"},
                       indent=1, default=str)
-    tmp = spec.with_name(spec.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, spec)
+    write_text(spec, text)
     return MemberJob(m.name, str(spec.resolve()), str(m.archive.resolve()), str((folder / f"{m.name}.log").resolve()),
                      study.options.ranks, study.options.threads)
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..exports.write import write_text
 from .thesis import PUBLISHED
 
 
@@ -259,8 +259,4 @@ def write_report(study_dir: str | Path) -> Path:
         w.writerow(cols)
         for r in rows:
             w.writerow([r.get("labels", {}).get(c, r.get(c, "")) if c not in r else r.get(c) for c in cols])
-    path = out / "report.md"
-    tmp = path.with_name("report.md.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path)
-    return path
+    return write_text(out / "report.md", "\n".join(lines) + "\n")

@@ -28,8 +28,6 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Mapping
 
-import numpy as np
-
 from .. import runfile
 from ..archive import Archive
 from ..errors import ArchiveError, InputError

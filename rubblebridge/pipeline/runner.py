@@ -12,13 +12,13 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
 from ..errors import InputError, RubbleBridgeError
+from ..exports.write import write_text
 from .executors import EXECUTORS, dask_client, run_dask, run_local, write_job
 from .sharing import plan_sharing, seed_shared, stage_hashes
 from .study import Study, StudyMember
@@ -176,13 +176,14 @@ def _bar(total: int, done: int, name: str, on: bool):
     return tqdm(total=total, initial=done, desc=f"study {name}", unit="member", dynamic_ncols=True)
 
 
-def _json_safe(obj: Any) -> Any:
+def json_safe(obj: Any) -> Any:
+    """``obj`` with non-finite floats as None (JSON has no NaN) and keys as strings."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, Mapping):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
+        return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
+        return [json_safe(v) for v in obj]
     return obj
 
 
@@ -196,6 +197,4 @@ def _write_summary(path: Path, study: Study, members: list[StudyMember], outcome
                      "worker": o.worker if o else "", "wall_s": o.wall_s if o else None,
                      **(o.values if o else {})})
     doc = {"study": study.describe(), **meta, "updated": time.strftime("%Y-%m-%dT%H:%M:%S"), "members": rows}
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(doc), indent=1, default=str))
-    os.replace(tmp, path)
+    write_text(path, json.dumps(json_safe(doc), indent=1, default=str))

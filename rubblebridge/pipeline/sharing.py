@@ -73,7 +73,8 @@ def plan_sharing(study: Study, members: list[StudyMember] | None = None,
     return [SharedGroup(s, v, ix, shared / f"{s}_{v}.h5md") for (s, v), ix in keep]
 
 
-def _copy(src: Path, dst: Path) -> None:
+def copy_atomic(src: Path, dst: Path) -> None:
+    """Copy ``src`` to ``dst`` through a temporary name (a reader never sees half a file)."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + ".tmp")
     shutil.copyfile(src, tmp)
@@ -97,7 +98,7 @@ def seed_shared(study: Study, members: list[StudyMember], groups: list[SharedGro
             continue
         parent = next((p for p in reversed(used) if set(g.members) <= set(p.members)), None)
         if parent is not None and not g.archive.exists():
-            _copy(parent.archive, g.archive)
+            copy_atomic(parent.archive, g.archive)
         log.info("study %s: stages up to %s shared by %d members, run once in %s", study.name, g.stage,
                  len(g.members), g.archive)
         first = by_index.get(g.members[0]) or study.members()[g.members[0]]
@@ -113,5 +114,5 @@ def seed_shared(study: Study, members: list[StudyMember], groups: list[SharedGro
     for i in sorted(fresh - failed.keys()):
         deepest = next((g for g in reversed(used) if i in g.members), None)
         if deepest is not None:
-            _copy(deepest.archive, by_index[i].archive)
+            copy_atomic(deepest.archive, by_index[i].archive)
     return failed
