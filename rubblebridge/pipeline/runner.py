@@ -128,7 +128,9 @@ def run_study(study: Study, *, executor: str = "local", scheduler: str | None = 
         bar = _bar(len(members), len(members) - len(todo), study.name, progress)
         client = None
         try:
-            if executor == "dask":
+            if not job_list:          # every member left failed in a shared stage: no executor to start
+                stream = iter(())
+            elif executor == "dask":
                 client, resources = dask_client(study, scheduler, cluster)
                 stream = run_dask(job_list, client, resources, study.options.retries)
             else:

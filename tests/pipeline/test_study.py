@@ -351,6 +351,12 @@ def test_a_failed_member_is_reported_and_the_others_finish(tmp_path, capsys):
         assert "target_void_fraction = 0.9" in status[m][1]
         assert f"FAILED {m}" in (tmp_path / "out" / "report" / "report.md").read_text()
     assert "FAILED" in capsys.readouterr().out
+    # every member failing in its shared stages: reported, and no executor is started for nothing
+    only_bad = _study_file(tmp_path, "allfail", processes=2, sets=sets.replace(
+        'a = {"impact.speed" = 1000.0}, ', ''))
+    assert main(["study", str(only_bad), "-o", str(tmp_path / "all"), "--executor", "dask", "--no-progress"]) == 1
+    doc = json.loads((tmp_path / "all" / "study.json").read_text())
+    assert [m["status"] for m in doc["members"]] == ["failed", "failed"]
 
 
 # ------------------------------------------------------------------------------ report
