@@ -235,18 +235,20 @@ _SCATTER = ('[{direction = [1.0, 0.0, 0.0]}, {direction = [0.0, 1.0, 0.0]}, {dir
 
 
 def _results(folder: Path) -> dict:
-    """{member: (its stage summaries without wall times, final positions)} of a study folder; the
-    ``resumed`` flag is left out (a member the kill interrupted says so, and nothing else may differ)."""
+    """{member: (its stage summaries without wall-clock timings, its final positions)} of a study
+    folder (benchmarks/same_outcome.py decides what a timing is); the ``resumed`` flag is left out
+    (a member the kill interrupted says so, and nothing else may differ)."""
     import numpy as np
 
+    from benchmark_module import load_benchmark
     from rubblebridge.archive import Archive
 
+    same = load_benchmark("same_outcome")
     doc = json.loads((folder / "study.json").read_text())
     out = {}
     for m in doc["members"]:
         a = Archive(m["archive"])
-        s = {st: {k: v for k, v in d.items() if ("wall" not in k and not k.endswith("_s") or k == "t_end_s")
-                  and k != "resumed"} for st, d in a.summaries().items()}
+        s = {st: {k: v for k, v in d.items() if k != "resumed"} for st, d in same.outcome(a.summaries()).items()}
         out[m["name"]] = (json.dumps(s, sort_keys=True, default=str), np.asarray(a.snapshot(-1).position).tobytes())
     return out
 
