@@ -40,6 +40,7 @@ from ..analysis.qstar import QStar, q_star
 from ..errors import InputError, RubbleBridgeError
 from ..exports.write import write_text
 from ..options import Options, opt
+from .executors import THREAD_VARS
 from .runner import json_safe
 from .sharing import copy_atomic
 
@@ -248,14 +249,11 @@ def _seed_shared_stages(cp: Campaign, todo: list[Member], progress: bool) -> Non
         copy_atomic(shared, m.archive)
 
 
-_THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
 @contextlib.contextmanager
 def _thread_env(threads: int):
     """Thread counts for the spawned workers (they inherit the environment): cores / processes each."""
-    old = {k: os.environ.get(k) for k in _THREAD_VARS}
-    os.environ.update({k: str(threads) for k in _THREAD_VARS})
+    old = {k: os.environ.get(k) for k in THREAD_VARS}
+    os.environ.update({k: str(threads) for k in THREAD_VARS})
     try:
         yield
     finally:

@@ -33,7 +33,7 @@ from .study import Study, StudyMember
 
 log = logging.getLogger("rubblebridge.pipeline.executors")
 
-_THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 EXECUTORS = ("local", "dask")
 CLUSTERS = ("local", "slurm", "pbs")
 
@@ -109,7 +109,7 @@ def run_member(job: MemberJob) -> dict:
     Returns {"summaries", "worker", "wall_s"}; MemberFailed when the process fails."""
     from ..archive import Archive
 
-    env = {**os.environ, **{k: str(job.threads) for k in _THREAD_VARS}}
+    env = {**os.environ, **{k: str(job.threads) for k in THREAD_VARS}}
     t0 = time.perf_counter()
     Path(job.log).parent.mkdir(parents=True, exist_ok=True)
     with open(job.log, "ab") as out:
